@@ -67,6 +67,19 @@ def leaf_parser(tp: Any):
             return None if text.lower() in ("none", "null", "") else parse(text)
 
         return parse_optional, metavar
+    if origin in (typing.Union, types.UnionType):  # e.g. float | Literal["auto"]: first that parses
+        members = [leaf_parser(a) for a in args]
+
+        def parse_union(text: str):
+            errors = []
+            for parse, _ in members:
+                try:
+                    return parse(text)
+                except (ValueError, argparse.ArgumentTypeError) as err:
+                    errors.append(str(err))
+            raise argparse.ArgumentTypeError(f"{text!r} is none of: {'; '.join(errors)}")
+
+        return parse_union, "|".join(m for _, m in members)
     if origin is typing.Literal:
         choices = [str(a) for a in args]
 
@@ -98,6 +111,11 @@ def leaf_parser(tp: Any):
     if tp in (int, float, str):
         return tp, tp.__name__.upper()
     raise TypeError(f"unsupported config field type {tp!r}")
+
+
+def field_parser(cls: type, name: str):
+    """The str -> value parser of one field of a config class (for hand-built options)."""
+    return leaf_parser(_resolved_types(cls)[name])[0]
 
 
 def iter_leaves(cls: type, prefix: str = ""):

@@ -5,6 +5,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
+from arfm.core.lam_auto import LamCalibrator
 from arfm.core.reduce import weighted_loss
 from arfm.core.weights import arfm_weights, fixed_alpha_weights, uniform_weights
 
@@ -28,7 +29,15 @@ def _step(adv, x, y, theta):
     losses = (x @ theta - y).square()
     w, stats = arfm_weights(adv, losses, lam=5e-2)
     weighted_loss(losses, w).backward()
+    # lam auto: three steps of running statistics, each batch's moments global.
+    calibrator = LamCalibrator(0.8, 0.9)
+    for s in range(3):
+        w_auto, auto = arfm_weights(
+            adv * (1 + s), losses.detach() * (1 + s / 2), calibrator=calibrator, lam="auto"
+        )
     return {
+        "auto_weights": w_auto,
+        "auto_stats": auto,
         "weights": w,
         "stats": stats,
         "grad": theta.grad,
@@ -57,12 +66,13 @@ def test_two_processes_give_the_single_process_weights_on_the_concatenated_batch
     parts = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
     single = _step(*_global_batch())
 
-    for key in ("weights", "uniform", "rwr"):
+    for key in ("weights", "uniform", "rwr", "auto_weights"):
         torch.testing.assert_close(
             torch.cat([p[key] for p in parts]), single[key], rtol=1e-12, atol=1e-15
         )
     for part in parts:
-        for name, value in single["stats"].items():
-            torch.testing.assert_close(part["stats"][name], value, rtol=1e-12, atol=1e-15)
+        for group in ("stats", "auto_stats"):
+            for name, value in single[group].items():
+                torch.testing.assert_close(part[group][name], value, rtol=1e-12, atol=1e-15)
         # With the world-size factor in weighted_loss, averaged gradients are the global ones.
         torch.testing.assert_close(part["grad"], single["grad"], rtol=1e-12, atol=1e-15)

@@ -61,7 +61,7 @@ def write_report(cfg: DemoConfig, root: Path, evals: dict, labels: dict, seconds
         grid_table(cells, noises, column_label=noise_label, average="mean over σ"),
         "",
         "Methods: " + "; ".join(f"**{m}** — {METHOD_NOTES[m]}" for m in evals) + ".\n",
-        f"ARFM used λ = {cfg.lam:g}. λ has units (loss² per unit of advantage); with the paper's "
+        f"ARFM used λ = {lam_text(cfg)}. λ has units (loss² per unit of advantage); with the paper's "
         "5e-4 and these per-sample losses alpha* would sit at its floor and ARFM would be plain "
         "flow matching (SPEC §4). Mean alpha* over training: "
         + ", ".join(f"{m} {sum(v) / len(v):.3g}" for m, v in alpha.items() if v)
@@ -84,6 +84,13 @@ def write_report(cfg: DemoConfig, root: Path, evals: dict, labels: dict, seconds
     path = root / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def lam_text(cfg) -> str:
+    """How the report names ARFM's lambda: the number, or auto with its target."""
+    if cfg.lam == "auto":
+        return f"auto (calibrated to an ESS fraction of {cfg.target_ess:g})"
+    return f"{cfg.lam:g}"
 
 
 def _ranking_lines(labels: dict) -> list[str]:

@@ -32,6 +32,7 @@ from arfm.bench.report import (
     pool,
     pool_seeds,
 )
+from arfm.core.alpha import AlphaSolverConfig
 from arfm.io import atomic_write_json
 
 PROTOCOLS = ("multitask", "perturbation")
@@ -97,6 +98,10 @@ class BenchConfig:
     methods: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
     workers: int = 2
     progress: bool = True
+    lam: float | str | None = None
+    """ARFM's lambda instead of the preset's (a number or auto)."""
+    target_ess: float = 0.8
+    """lam auto: the ESS fraction an average batch gets."""
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -125,7 +130,8 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
         preset=p.train_preset,
         steps=p.steps,
         methods=cfg.methods,
-        lam=p.lam,
+        lam=p.lam if cfg.lam is None else cfg.lam,
+        target_ess=cfg.target_ess,
         noise=cfg.noise,
         eval_episodes_per_task=p.eval_episodes_per_task,
         seed=seed,
@@ -378,6 +384,15 @@ def add_arguments(parser) -> None:
         help="methods, comma-separated (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations)",
     )
     parser.add_argument("--out", default="runs/bench", help="output folder (resumable)")
+    parser.add_argument(
+        "--lam", type=cfg_io.field_parser(AlphaSolverConfig, "lam"), default=None,
+        help="ARFM's lambda instead of the preset's: a number, or auto (calibrated to "
+        "--target_ess); a run folder keeps the lambda it was trained with",
+    )  # fmt: skip
+    parser.add_argument(
+        "--target_ess", type=float, default=0.8,
+        help="--lam auto: the ESS fraction of softmax(alpha R) that an average batch gets",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="simulation/labelling processes")
     parser.add_argument(
         "--dry_run", action="store_true", help="list what would run and what is done"
@@ -403,6 +418,8 @@ def run(args) -> int:
             methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
             workers=args.workers,
             progress=not args.no_progress,
+            lam=args.lam,
+            target_ess=args.target_ess,
         )
         if args.dry_run:
             items = plan(cfg)

@@ -28,19 +28,20 @@ whether that matters.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import torch
 
 from arfm.core import _dist
+from arfm.core.lam_auto import LAM_AUTO, auto_constant
 
 
 @dataclass(frozen=True)
 class AlphaSolverConfig:
     """Settings of the alpha* bisection (paper Table "Training hyperparameters")."""
 
-    lam: float = 5e-4
-    """lambda: exchange rate between the RL signal and the gradient variance (loss^2 per advantage)."""
+    lam: float | Literal["auto"] = 5e-4
+    """lambda: exchange rate between the RL signal and the gradient variance (loss^2 per advantage); auto: c_e * mean(sigma_L^2) / mean(sigma_R) over the run, so that a batch with average statistics has ESS fraction target_ess (docs/algorithm.md)."""
     alpha_min: float = 0.01
     """Lower end of the admissible range of alpha."""
     alpha_max: float = 5.0
@@ -51,10 +52,18 @@ class AlphaSolverConfig:
     """epsilon: stop refining once |F(x_mid)| < tol."""
     paper_literal_range: bool = False
     """Bisect on the paper's printed [sigma_R^2 alpha_min, sigma_R^2 alpha_max] instead of [alpha_min^2 sigma_R^2, alpha_max^2 sigma_R^2]."""
+    target_ess: float = 0.8
+    """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets, in (0, 1)."""
+    auto_decay: float = 0.99
+    """lam auto: decay d of the bias-corrected running means of sigma_L^2 and sigma_R (about 1 / (1 - d) steps; 0: the current batch alone)."""
 
     def __post_init__(self) -> None:
-        if not (self.lam > 0 and self.lam < float("inf")):
-            raise ValueError(f"lam must be a finite number > 0, got {self.lam}")
+        if self.lam == LAM_AUTO:
+            auto_constant(self.target_ess)  # raises on a target outside (0, 1)
+            if not 0 <= self.auto_decay < 1:
+                raise ValueError(f"auto_decay must be in [0, 1), got {self.auto_decay}")
+        elif isinstance(self.lam, str) or not (self.lam > 0 and self.lam < float("inf")):
+            raise ValueError(f"lam must be a finite number > 0 or 'auto', got {self.lam!r}")
         if not self.alpha_min >= 0:
             raise ValueError(f"alpha_min must be >= 0, got {self.alpha_min}")
         if not self.alpha_max < float("inf"):
@@ -200,14 +209,27 @@ def bisect(
 
 
 def solve_alpha_from_moments(
-    sigma_r2: torch.Tensor, sigma_l2: torch.Tensor, config: AlphaSolverConfig
+    sigma_r2: torch.Tensor,
+    sigma_l2: torch.Tensor,
+    config: AlphaSolverConfig,
+    lam: torch.Tensor | None = None,
 ) -> AlphaSolution:
-    """Algorithm 1 on precomputed batch moments (0-dim tensors). See the module docstring."""
+    """Algorithm 1 on precomputed batch moments (0-dim tensors). See the module docstring.
+
+    ``lam`` (a 0-dim tensor) replaces ``config.lam``; with ``lam = auto`` it is required (the
+    calibrated value, :class:`arfm.core.lam_auto.LamCalibrator`).
+    """
+    if lam is None:
+        if config.lam == LAM_AUTO:
+            raise ValueError("lam auto needs the calibrated lambda (arfm.core.lam_auto)")
+        lam = config.lam
+    else:
+        lam = lam.to(sigma_r2.dtype)
     sigma_r = torch.sqrt(sigma_r2)
     has_signal = sigma_r2 > 0
     has_variance = sigma_l2 > 0
     # Safe denominators: the branches that would divide by zero are replaced at the end.
-    c = config.lam * sigma_r / torch.where(has_variance, sigma_l2, 1.0)
+    c = lam * sigma_r / torch.where(has_variance, sigma_l2, 1.0)
     a_lo, a_hi = config.alpha_min, config.alpha_max
     if not config.paper_literal_range:
         a_lo, a_hi = a_lo**2, a_hi**2

@@ -17,10 +17,12 @@ import torch
 from arfm.core import _dist
 from arfm.core.alpha import (
     AlphaSolverConfig,
+    batch_moments,
     check_batch,
     compute_dtype,
-    solve_alpha_full,
+    solve_alpha_from_moments,
 )
+from arfm.core.lam_auto import LAM_AUTO, LamCalibrator
 
 
 def uniform_weights(losses: torch.Tensor) -> torch.Tensor:
@@ -69,6 +71,7 @@ def arfm_weights(
     *,
     paper_exp_energy: bool = False,
     check_finite: bool = True,
+    calibrator: LamCalibrator | None = None,
     **solver_kwargs,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """ARFM weights w_i = softmax_i(alpha* R_i) and their diagnostics (SPEC §4-§5).
@@ -77,18 +80,28 @@ def arfm_weights(
     the weights are constants for the gradient). ``solver_kwargs`` are the fields of
     :class:`AlphaSolverConfig` (lam, alpha_min, alpha_max, iters, tol, paper_literal_range).
     ``paper_exp_energy`` uses the logits alpha* exp(R_i) of the paper's Algorithm 2 as printed.
+    With ``lam="auto"``, ``calibrator`` holds the running statistics that set lambda
+    (:mod:`arfm.core.lam_auto`); this batch updates them before it is weighted.
 
-    Returns weights [B] and 0-dim tensors: alpha, sigma_r, sigma_l2, signal (= alpha* sigma_R =
-    sqrt(x*)), ess_frac, max_weight, iterations. Nothing is read back to the host (with
+    Returns weights [B] and 0-dim tensors: alpha, lam, sigma_r, sigma_l2, signal (= alpha*
+    sigma_R = sqrt(x*)), ess_frac, max_weight, iterations. Nothing is read back to the host (with
     ``check_finite=False``), so logging decides when to pay for a sync.
     """
     config = AlphaSolverConfig(**solver_kwargs)
-    solution = solve_alpha_full(advantages, losses, config, check_finite=check_finite)
+    check_batch(check_finite=check_finite, advantages=advantages, losses=losses)
+    sigma_r2, sigma_l2 = batch_moments(advantages, losses)
+    lam = None
+    if config.lam == LAM_AUTO:
+        if calibrator is None:
+            raise ValueError("lam='auto' needs a LamCalibrator (arfm.core.lam_auto) to hold its state")
+        lam = calibrator(torch.sqrt(sigma_r2), sigma_l2)
+    solution = solve_alpha_from_moments(sigma_r2, sigma_l2, config, lam)
     r = advantages.detach().to(solution.alpha.dtype)
     energy = torch.exp(r) if paper_exp_energy else r
     weights = softmax_weights(solution.alpha * energy)
     stats = {
         "alpha": solution.alpha,
+        "lam": torch.as_tensor(config.lam if lam is None else lam, dtype=solution.alpha.dtype),
         "sigma_r": solution.sigma_r,
         "sigma_l2": solution.sigma_l2,
         "signal": solution.alpha * solution.sigma_r,

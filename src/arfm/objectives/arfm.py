@@ -5,6 +5,10 @@
 
 The per-sample losses enter alpha* detached (only their variance matters) and the weights are
 constants for the gradient: the gradient is that of a weighted flow-matching loss.
+
+With ``solver.lam = "auto"`` the objective has running state (:mod:`arfm.core.lam_auto`): the
+module ``state``, which the training loop moves to the device and checkpoints. Without it
+``state`` is None, as for the other objectives.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 
 from arfm.core.alpha import AlphaSolverConfig
+from arfm.core.lam_auto import LAM_AUTO, LamCalibrator
 from arfm.core.weights import arfm_weights
 
 
@@ -25,6 +30,13 @@ class AdaptiveReinforcedFlowMatching:
     """Use Algorithm 2's printed logits alpha* exp(R) instead of alpha* R (a typo, SPEC §5)."""
     name: str = "arfm"
     needs_advantages: bool = True
+    state: LamCalibrator | None = field(default=None, init=False, compare=False, repr=False)
+    """lam auto's running statistics (None with a fixed lambda)."""
+
+    def __post_init__(self) -> None:
+        if self.solver.lam == LAM_AUTO:
+            calibrator = LamCalibrator(self.solver.target_ess, self.solver.auto_decay)
+            object.__setattr__(self, "state", calibrator)
 
     def weights(self, losses: torch.Tensor, advantages: torch.Tensor | None):
         if advantages is None:
@@ -34,5 +46,6 @@ class AdaptiveReinforcedFlowMatching:
             losses,
             paper_exp_energy=self.paper_exp_energy,
             check_finite=False,  # the loop checks the loss itself when it logs
+            calibrator=self.state,
             **asdict(self.solver),
         )

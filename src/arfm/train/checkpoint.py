@@ -7,7 +7,8 @@
                                             its type, which load_policy dispatches on)
         ema.safetensors                     EMA weights, when the run keeps them
         train_config.json                   the run's configuration again (self-contained)
-        training_state.pt                   optimiser state, step, RNG states
+        training_state.pt                   optimiser state, step, RNG states, the objective's
+                                            running state (lam auto)
     OUT/checkpoints/last                    the name of the newest complete checkpoint
 
 A checkpoint is written into a temporary folder and renamed into place, and ``last`` is replaced
@@ -51,6 +52,7 @@ def save_checkpoint(
     config: TrainConfig,
     optimizer: torch.optim.Optimizer,
     ema_state: dict[str, torch.Tensor] | None,
+    objective_state: dict[str, torch.Tensor] | None = None,
 ) -> Path:
     """Write OUT/checkpoints/step_<step> atomically and point ``last`` at it."""
     from safetensors.torch import save_file
@@ -69,9 +71,11 @@ def save_checkpoint(
             str(tmp / "ema.safetensors"),
         )
     save_config(tmp / CONFIG_FILE, config)
+    extra = {} if objective_state is None else {"objective": objective_state}
     torch.save(
         {
             "step": step,
+            **extra,
             "optimizer": optimizer.state_dict(),
             "rng": {
                 "torch": torch.get_rng_state(),

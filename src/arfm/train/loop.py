@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 from arfm.core.flow import sample_time
 from arfm.core.reduce import weighted_loss
 from arfm.data.chunks import FrameStore, Selection
+from arfm.objectives.base import objective_state
 from arfm.train import checkpoint as ckpt_io
 from arfm.train.augment import augment, draw_factors
 from arfm.train.config import TrainConfig
@@ -163,6 +164,9 @@ class Trainer:
         self.label_columns = tuple(getattr(policy, "label_columns", ()))
         self.labels = check_inputs(config, self.label_columns)
         self.objective = config.objective.build()
+        self.objective_state = objective_state(self.objective)  # lam auto's running statistics
+        if self.objective_state is not None:
+            self.objective_state.to(device)
 
         self.store = FrameStore(
             config.data.dataset,
@@ -238,6 +242,8 @@ class Trainer:
         state = ckpt_io.load_training_state(ckpt)
         self.accelerator.unwrap_model(self.policy).load_weights(ckpt)
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.objective_state is not None:
+            self.objective_state.load_state_dict(state["objective"])
         if self.ema is not None:
             self.ema.load_state_dict(load_file(str(ckpt / "ema.safetensors")))
         ckpt_io.restore_rng(state["rng"])
@@ -389,6 +395,7 @@ class Trainer:
                     postfix = {"loss": f"{row['train/loss']:.4f}"}
                     if "train/alpha" in row:
                         postfix["alpha"] = f"{row['train/alpha']:.3g}"
+                        postfix["ess"] = f"{row['train/ess_frac']:.2f}"
                     if "train/cond_rms" in row:
                         postfix["cond"] = f"{row['train/cond_rms']:.3g}"
                     bar.set_postfix(postfix)
@@ -412,7 +419,10 @@ class Trainer:
             return None
         model = self.accelerator.unwrap_model(self.policy)
         ema = self.ema.state_dict() if self.ema is not None else None
-        return ckpt_io.save_checkpoint(self.out, step, model, self.config, self.optimizer, ema)
+        objective = self.objective_state.state_dict() if self.objective_state is not None else None
+        return ckpt_io.save_checkpoint(
+            self.out, step, model, self.config, self.optimizer, ema, objective
+        )
 
     def _tensorboard(self):
         try:

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.lerobot
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 
 
-def tiny_cli(root: Path, out: Path, method: str = "arfm", steps: int = 3) -> list[str]:
+def tiny_cli(root: Path, out: Path, method: str = "arfm", steps: int = 3, lam="5e-4") -> list[str]:
     return [
         str(LEROBOT_TRAIN),
         "--policy.discover_packages_path=arfm.policies.lerobot.plugin",
@@ -25,6 +25,7 @@ def tiny_cli(root: Path, out: Path, method: str = "arfm", steps: int = 3) -> lis
         "--policy.arfm_tiny=true",
         f"--policy.arfm_method={method}",
         f"--policy.arfm_labels={root}",
+        f"--policy.arfm_lam={lam}",
         "--policy.chunk_size=8",
         "--policy.n_action_steps=8",
         "--policy.max_action_dim=8",
@@ -49,7 +50,7 @@ def test_lerobot_train_runs_arfm_through_the_plugin(camera_dataset, tmp_path):
     out = tmp_path / "run"
     env = dict(os.environ, HF_HUB_OFFLINE="1", PYTHONPATH=os.getcwd())
     proc = subprocess.run(
-        tiny_cli(camera_dataset, out), capture_output=True, text=True, env=env,
+        tiny_cli(camera_dataset, out, lam="auto"), capture_output=True, text=True, env=env,
         timeout=600,
     )  # fmt: skip
     log = proc.stdout + proc.stderr
@@ -58,9 +59,11 @@ def test_lerobot_train_runs_arfm_through_the_plugin(camera_dataset, tmp_path):
     assert [int(s) for s, _, _ in steps] == [1, 2, 3], log[-3000:]
     alphas = [float(a) for _, _, a in steps]
     assert all(0.01 - 1e-6 <= a <= 5.0 for a in alphas)
+    assert len(re.findall(r"arfm_lam:", log)) >= 3, log[-3000:]
     ckpt = out / "checkpoints" / "000003" / "pretrained_model"
     config = json.loads((ckpt / "config.json").read_text())
     assert config["type"] == "arfm_pi0" and config["arfm_method"] == "arfm"
+    assert config["arfm_lam"] == "auto"
 
     # The checkpoint loads back through LeRobot's registry with the plugin imported.
     from lerobot.policies.factory import get_policy_class
@@ -129,6 +132,33 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
         ArfmPI0Config(arfm_method="rwr")
 
 
+def test_lam_auto_state_is_saved_with_the_weights_and_optional_on_load(camera_dataset, tmp_path):
+    from arfm.policies.lerobot.plugin import ArfmPI0Config
+    from arfm.policies.lerobot.plugin.modeling_arfm import ArfmPI0Policy
+
+    config = ArfmPI0Config(
+        arfm_tiny=True, arfm_labels=str(camera_dataset), arfm_lam="auto", chunk_size=8,
+        n_action_steps=8, max_action_dim=8, max_state_dim=8, device="cpu",
+    )  # fmt: skip
+    policy = ArfmPI0Policy(config)
+    state = policy.model.arfm_lam_state
+    assert policy._arfm_objective.state is state
+    r, l2 = torch.tensor(0.9, dtype=torch.float64), torch.tensor(0.4, dtype=torch.float64)
+    lam = state(r, l2)
+    keys = {k for k in policy.state_dict() if "arfm_lam_state" in k}
+    assert keys == {f"model.arfm_lam_state.{b}" for b in ("sum_l2", "sum_r", "weight")}
+    policy.save_pretrained(tmp_path / "saved")
+    again = ArfmPI0Policy.from_pretrained(tmp_path / "saved")
+    assert torch.equal(again.model.arfm_lam_state.lam(), lam)
+    # A stock checkpoint has no such keys: a strict load still works and starts afresh.
+    stock = {k: v for k, v in policy.state_dict().items() if k not in keys}
+    fresh = ArfmPI0Policy(config)
+    fresh.load_state_dict(stock, strict=True)
+    assert float(fresh.model.arfm_lam_state.weight) == 0.0
+    with pytest.raises(ValueError, match="target_ess"):
+        ArfmPI0Config(arfm_lam="auto", arfm_target_ess=1.5, arfm_method="fm")
+
+
 def test_convert_names_the_plugin_type(tmp_path):
     from arfm.policies.lerobot.plugin import convert
 
@@ -157,6 +187,11 @@ def test_cli_prepares_a_folder_for_lerobot_train(tmp_path, capsys):
     config = json.loads((tmp_path / "dst" / "config.json").read_text())
     assert config["type"] == "arfm_pi05" and config["arfm_labels"] == "/data"
     assert "--policy.path=" in capsys.readouterr().out
+    args = ["--labels", "/data", "--lam", "auto", "--target_ess", "0.7"]
+    assert main(["lerobot-plugin", str(src), str(tmp_path / "auto"), *args]) == 0
+    config = json.loads((tmp_path / "auto" / "config.json").read_text())
+    assert config["arfm_lam"] == "auto" and config["arfm_target_ess"] == 0.7
+    capsys.readouterr()
     assert main(["lerobot-plugin", str(src), str(tmp_path / "other")]) == 2  # arfm needs labels
     assert "--labels" in capsys.readouterr().err
     assert (

@@ -15,7 +15,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--method", default="arfm", choices=("fm", "rwr", "arfm"))
     parser.add_argument("--labels", default=None, help="dataset root with arfm_labels.parquet")
-    parser.add_argument("--lam", type=float, default=5e-4, help="lambda of Algorithm 1")
+    parser.add_argument(
+        "--lam", type=lam_value, default=5e-4,
+        help="lambda of Algorithm 1, or auto (calibrated to --target_ess over the run)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--target_ess", type=float, default=0.8,
+        help="--lam auto: the ESS fraction of softmax(alpha R) an average batch gets",
+    )  # fmt: skip
+
+
+def lam_value(text: str):
+    """--lam: a number or auto (the solver's own parser, so the spellings are train's)."""
+    from arfm import config as cfg_io
+    from arfm.core.alpha import AlphaSolverConfig
+
+    return cfg_io.field_parser(AlphaSolverConfig, "lam")(text)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -25,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"arfm lerobot-plugin: error: --method {args.method} needs --labels DATA_ROOT "
               "(labelled with `arfm label --dataset DATA_ROOT`)", file=sys.stderr)  # fmt: skip
         return 2
-    fields = {"arfm_method": args.method, "arfm_lam": args.lam}
+    fields = {"arfm_method": args.method, "arfm_lam": args.lam, "arfm_target_ess": args.target_ess}
     if args.labels:
         fields["arfm_labels"] = args.labels
     try:

@@ -8,6 +8,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pi0.configuration_pi0 import PI0Config
@@ -23,8 +24,10 @@ class _ArfmFields:
     """fm (uniform), rwr (softmax(R / beta)) or arfm (softmax(alpha* R), alpha* per batch)."""
     arfm_labels: str | None = None
     """Dataset root holding arfm_labels.parquet (`arfm label --dataset ROOT`); rwr/arfm need it."""
-    arfm_lam: float = 5e-4
-    """lambda of Algorithm 1 (SPEC §4)."""
+    arfm_lam: float | Literal["auto"] = 5e-4
+    """lambda of Algorithm 1, or auto: calibrated over the run to the ESS fraction arfm_target_ess (docs/algorithm.md)."""
+    arfm_target_ess: float = 0.8
+    """arfm_lam=auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
     arfm_alpha_min: float = 0.01
     """Lower end of alpha's search interval."""
     arfm_alpha_max: float = 5.0
@@ -34,7 +37,17 @@ class _ArfmFields:
     arfm_tiny: bool = False
     """Build a tiny random model offline instead of the stock sizes (pi0/pi05; tests, laptops)."""
 
+    def arfm_solver(self):
+        """Algorithm 1's settings from the ``arfm_*`` fields (validated there)."""
+        from arfm.core.alpha import AlphaSolverConfig
+
+        return AlphaSolverConfig(
+            lam=self.arfm_lam, alpha_min=self.arfm_alpha_min, alpha_max=self.arfm_alpha_max,
+            target_ess=self.arfm_target_ess,
+        )  # fmt: skip
+
     def _check_arfm(self) -> None:
+        self.arfm_solver()
         if self.arfm_method not in ("fm", "rwr", "arfm"):
             raise ValueError(
                 f"policy.arfm_method must be fm, rwr or arfm, got {self.arfm_method!r}"

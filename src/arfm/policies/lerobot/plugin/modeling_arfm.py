@@ -7,6 +7,10 @@
 Noise and time are drawn by the model's own ``sample_noise`` / ``sample_time`` as in LeRobot's
 ``forward``. ``forward(batch, reduction="none")`` returns the unweighted per-sample losses (what
 LeRobot's sample-weighting hook expects), so the plugin composes with it too.
+
+With ``--policy.arfm_lam=auto`` the running statistics behind lambda (:mod:`arfm.core.lam_auto`)
+are buffers of ``model.arfm_lam_state``: lerobot-train saves them in model.safetensors with the
+weights and a resumed run restores them; a stock checkpoint without them starts them afresh.
 """
 
 from __future__ import annotations
@@ -18,8 +22,8 @@ from lerobot.policies.pi0.modeling_pi0 import PI0Policy
 from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 
-from arfm.core.alpha import AlphaSolverConfig
 from arfm.core.reduce import chunk_mask, masked_mean, weighted_loss
+from arfm.objectives.base import objective_state
 from arfm.policies.lerobot.adapter import kind_ops
 from arfm.policies.lerobot.plugin.configuration_arfm import (
     ArfmPI0Config,
@@ -37,6 +41,16 @@ class _ArfmForward:
     def __init__(self, config, **kwargs):
         with self._backbone(config):  # the wrapped LeRobot policy's __init__, next in the MRO
             super().__init__(config, **kwargs)
+        from arfm.train.config import ObjectiveConfig
+
+        self._arfm_objective = ObjectiveConfig(
+            method=config.arfm_method, solver=config.arfm_solver(), rwr_beta=config.arfm_rwr_beta
+        ).build()
+        self._arfm_labels = None
+        if objective_state(self._arfm_objective) is not None:
+            # Under ``model`` (the prefix pi0's from_pretrained gives every key), on its device.
+            device = next(self.model.parameters()).device
+            self.model.arfm_lam_state = self._arfm_objective.state.to(device)
 
     def _backbone(self, config):
         if not config.arfm_tiny:
@@ -48,21 +62,11 @@ class _ArfmForward:
         return tiny_backbone(self.kind, TinySizes())
 
     def _objective(self):
-        if getattr(self, "_arfm_objective", None) is None:
-            from arfm.train.config import ObjectiveConfig
+        """The objective and, loaded on first use, the labels its advantages come from."""
+        if self._arfm_labels is None and self._arfm_objective.needs_advantages:
+            from arfm.data.labels import LabelTable
 
-            c = self.config
-            solver = AlphaSolverConfig(
-                lam=c.arfm_lam, alpha_min=c.arfm_alpha_min, alpha_max=c.arfm_alpha_max
-            )
-            self._arfm_objective = ObjectiveConfig(
-                method=c.arfm_method, solver=solver, rwr_beta=c.arfm_rwr_beta
-            ).build()
-            self._arfm_labels = None
-            if self._arfm_objective.needs_advantages:
-                from arfm.data.labels import LabelTable
-
-                self._arfm_labels = LabelTable.load(c.arfm_labels)
+            self._arfm_labels = LabelTable.load(self.config.arfm_labels)
         return self._arfm_objective, self._arfm_labels
 
     def per_sample_loss(self, batch: dict) -> torch.Tensor:
