@@ -2,11 +2,12 @@
 
     .venv/bin/python benchmarks/core_overhead.py [--device cpu|cuda] [--threads 2]
 
-1. Time of ``solve_alpha`` and ``arfm_weights`` for B in {16, 256, 4096} (eager; with
-   ``--compile`` also under ``torch.compile``).
+1. Time of ``solve_alpha`` and ``arfm_weights`` (fixed lambda and ``lam="auto"``) for B in
+   {16, 256, 4096} (eager; with ``--compile`` also ``solve_alpha`` under ``torch.compile``).
 2. A synthetic flow-matching training step (an MLP velocity field on [B, H, D_a] chunks, AdamW)
-   with ARFM weighting versus the same step with a plain mean, interleaved so that both see the
-   same machine state; the ratio of medians is printed (target <= 1.02).
+   with ARFM weighting (fixed lambda, and lam auto) versus the same step with a plain mean,
+   interleaved so that all see the same machine state; ratios of medians are printed (target
+   <= 1.02 for arfm / fm, and auto / fixed).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import torch
 
 from arfm.core import arfm_weights, per_sample_mse, solve_alpha, weighted_loss
 from arfm.core.flow import interpolate, sample_time, target_velocity
+from arfm.core.lam_auto import LamCalibrator
 
 
 def _sync(device: torch.device) -> None:
@@ -64,6 +66,7 @@ class VelocityMLP(torch.nn.Module):
 
 def make_step(model, opt, batch, method: str):
     actions, obs, adv = batch
+    calibrator = LamCalibrator().to(actions.device)
 
     def step():
         noise = torch.randn_like(actions)
@@ -72,6 +75,11 @@ def make_step(model, opt, batch, method: str):
         per_sample = per_sample_mse(v, target_velocity(actions, noise))
         if method == "arfm":
             w, _ = arfm_weights(adv, per_sample, lam=5e-2, check_finite=False)
+            loss = weighted_loss(per_sample, w)
+        elif method == "arfm_auto":
+            w, _ = arfm_weights(
+                adv, per_sample, lam="auto", calibrator=calibrator, check_finite=False
+            )
             loss = weighted_loss(per_sample, w)
         else:
             loss = per_sample.mean()
@@ -102,7 +110,7 @@ def main() -> None:
 
     print("\n1. solver time per call (median)")
     print(
-        f"{'B':>6} {'solve_alpha':>14} {'arfm_weights':>14}"
+        f"{'B':>6} {'solve_alpha':>14} {'arfm_weights':>14} {'lam auto':>12}"
         + (f" {'compiled':>12}" if args.compile else "")
     )
     for b in (16, 256, 4096):
@@ -118,7 +126,17 @@ def main() -> None:
             device,
             args.repeats,
         )
-        line = f"{b:>6} {t_solve * 1e6:>11.0f} us {t_weights * 1e6:>11.0f} us"
+        cal = LamCalibrator().to(device)
+        t_auto = time_call(
+            lambda adv=adv, losses=losses, cal=cal: arfm_weights(
+                adv, losses, lam="auto", calibrator=cal, check_finite=False
+            ),
+            device,
+            args.repeats,
+        )
+        line = (
+            f"{b:>6} {t_solve * 1e6:>11.0f} us {t_weights * 1e6:>11.0f} us {t_auto * 1e6:>9.0f} us"
+        )
         if args.compile:
             compiled = torch.compile(solve_alpha, fullgraph=True)
             t_c = time_call(
@@ -137,24 +155,27 @@ def main() -> None:
         torch.randn(args.batch, device=device),
     )
     steps = {}
-    for method in ("fm", "arfm"):
+    methods = ("fm", "arfm", "arfm_auto")
+    for method in methods:
         torch.manual_seed(0)
         model = VelocityMLP(horizon, action_dim, obs_dim, args.width).to(device)
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4, betas=(0.9, 0.95), weight_decay=1e-10)
         steps[method] = make_step(model, opt, batch, method)
     n_params = sum(p.numel() for p in model.parameters())
-    times = {"fm": [], "arfm": []}
+    times = {m: [] for m in methods}
     for _ in range(args.rounds):
-        for method in ("fm", "arfm"):
+        for method in methods:
             times[method].append(time_call(steps[method], device, args.steps, warmup=5))
-    fm, arfm = statistics.median(times["fm"]), statistics.median(times["arfm"])
+    fm, arfm, auto = (statistics.median(times[m]) for m in methods)
     print(
         f"\n2. synthetic training step: MLP {n_params / 1e6:.1f}M params, batch {args.batch}, "
         f"chunk [{horizon}, {action_dim}]"
     )
     print(f"   fm   (plain mean)     {fm * 1e3:8.2f} ms/step")
     print(f"   arfm (adaptive alpha) {arfm * 1e3:8.2f} ms/step")
+    print(f"   arfm, lam auto        {auto * 1e3:8.2f} ms/step")
     print(f"   ratio arfm / fm       {arfm / fm:8.3f}   (target <= 1.02)")
+    print(f"   ratio auto / fixed    {auto / arfm:8.3f}   (target <= 1.02)")
 
 
 if __name__ == "__main__":

@@ -75,10 +75,10 @@ def train_config(args, method: str, seed: int, steps: int, out: Path):
 
 def trained_to(run: Path) -> int:
     """The step of the run's last checkpoint, 0 without one."""
-    from arfm.train.checkpoint import load_training_state, resolve_checkpoint
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
 
     try:
-        return int(load_training_state(resolve_checkpoint(run))["step"])
+        return checkpoint_step(resolve_checkpoint(run))
     except FileNotFoundError:
         return 0
 

@@ -101,8 +101,8 @@ def test_scaling_every_loss_leaves_auto_unchanged_and_changes_a_fixed_lambda():
         torch.testing.assert_close(sb["alpha"], sa["alpha"], rtol=1e-9, atol=0)
         torch.testing.assert_close(wb, wa, rtol=1e-9, atol=0)
         assert float(sb["lam"]) == pytest.approx(k**2 * float(sa["lam"]), rel=1e-9)
-        wf, sf = arfm_weights(adv, losses, lam=float(sa["lam"]), iters=40, tol=0.0)
-        wk, sk = arfm_weights(adv, k * losses, lam=float(sa["lam"]), iters=40, tol=0.0)
+        _, sf = arfm_weights(adv, losses, lam=float(sa["lam"]), iters=40, tol=0.0)
+        _, sk = arfm_weights(adv, k * losses, lam=float(sa["lam"]), iters=40, tol=0.0)
         assert float(sk["alpha"]) < 0.5 * float(sf["alpha"])
 
 
@@ -128,7 +128,11 @@ def test_state_round_trips_and_a_checkpoint_without_it_starts_afresh():
 
 def test_settings_are_checked_and_auto_needs_its_state():
     AlphaSolverConfig(lam="auto", target_ess=0.5)
-    for bad in ({"lam": "Auto"}, {"lam": "auto", "target_ess": 1.0}, {"lam": "auto", "auto_decay": 1.0}):
+    for bad in (
+        {"lam": "Auto"},
+        {"lam": "auto", "target_ess": 1.0},
+        {"lam": "auto", "auto_decay": 1.0},
+    ):
         with pytest.raises(ValueError):
             AlphaSolverConfig(**bad)
     with pytest.raises(ValueError, match="LamCalibrator"):
@@ -136,3 +140,35 @@ def test_settings_are_checked_and_auto_needs_its_state():
     objective = AdaptiveReinforcedFlowMatching(AlphaSolverConfig(lam="auto", target_ess=0.7))
     assert isinstance(objective.state, LamCalibrator) and objective.state.target_ess == 0.7
     assert AdaptiveReinforcedFlowMatching().state is None
+
+
+def test_auto_weights_compile_without_graph_breaks():
+    # A graph break (an .item(), a data-dependent branch) would fail fullgraph: no host sync.
+    adv, losses = torch.randn(16), torch.rand(16)
+    eager, compiled_cal = LamCalibrator(0.8, 0.9), LamCalibrator(0.8, 0.9)
+    torch._dynamo.reset()
+    compiled = torch.compile(arfm_weights, fullgraph=True, backend="eager")
+    for s in range(3):
+        w_c, s_c = compiled(
+            adv * (1 + s), losses, lam="auto", calibrator=compiled_cal, check_finite=False
+        )
+        w_e, s_e = arfm_weights(
+            adv * (1 + s), losses, lam="auto", calibrator=eager, check_finite=False
+        )
+        torch.testing.assert_close(w_c, w_e)
+        torch.testing.assert_close(s_c["lam"], s_e["lam"])
+    torch.testing.assert_close(compiled_cal.weight, eager.weight)
+
+
+@pytest.mark.gpu
+def test_auto_weights_do_not_synchronise_with_the_host():
+    adv, losses = torch.randn(64, device="cuda"), torch.rand(64, device="cuda")
+    cal = LamCalibrator().cuda()
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(3):
+            w, stats = arfm_weights(adv, losses, lam="auto", calibrator=cal, check_finite=False)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    assert w.device.type == "cuda" and stats["lam"].device.type == "cuda"

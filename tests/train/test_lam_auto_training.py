@@ -48,7 +48,9 @@ def test_a_resumed_auto_run_is_bit_identical_and_logs_lambda(labelled_dataset, t
 def test_the_command_line_takes_lam_auto_and_a_number():
     parser = argparse.ArgumentParser()
     train_cli.add_arguments(parser)
-    auto = train_cli.build_config(parser.parse_args(["--lam", "auto", "--objective.solver.target_ess", "0.6"]))
+    auto = train_cli.build_config(
+        parser.parse_args(["--lam", "auto", "--objective.solver.target_ess", "0.6"])
+    )
     assert auto.objective.solver.lam == "auto" and auto.objective.solver.target_ess == 0.6
     fixed = train_cli.build_config(parser.parse_args(["--lam", "0.5"]))
     assert fixed.objective.solver.lam == 0.5

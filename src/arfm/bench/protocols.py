@@ -210,10 +210,10 @@ def summarise_run(run: Path, path: Path) -> dict | None:
 
 
 def _trained(run: Path, steps: int) -> bool:
-    from arfm.train.checkpoint import load_training_state, resolve_checkpoint
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
 
     try:
-        return int(load_training_state(resolve_checkpoint(run))["step"]) >= steps
+        return checkpoint_step(resolve_checkpoint(run)) >= steps
     except FileNotFoundError:
         return False
 

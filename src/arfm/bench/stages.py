@@ -124,9 +124,7 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     objective = dataclasses.replace(
         base.objective,
         method=method,
-        solver=dataclasses.replace(
-            base.objective.solver, lam=cfg.lam, target_ess=cfg.target_ess
-        ),
+        solver=dataclasses.replace(base.objective.solver, lam=cfg.lam, target_ess=cfg.target_ess),
     )
     # A decaying schedule is fitted to the run's length; a flat one (the bench preset) is left as
     # it is, so that a run lengthened later resumes with the same configuration.
@@ -143,13 +141,13 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
 
 
 def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> None:
-    from arfm.train.checkpoint import load_training_state, resolve_checkpoint
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
     from arfm.train.loop import Trainer
 
     resume = False
     try:
         ckpt = resolve_checkpoint(out)
-        if int(load_training_state(ckpt)["step"]) >= cfg.steps:
+        if checkpoint_step(ckpt) >= cfg.steps:
             say(f"train {method}: reusing {ckpt}")
             return
         resume = True

@@ -93,7 +93,9 @@ def arfm_weights(
     lam = None
     if config.lam == LAM_AUTO:
         if calibrator is None:
-            raise ValueError("lam='auto' needs a LamCalibrator (arfm.core.lam_auto) to hold its state")
+            raise ValueError(
+                "lam='auto' needs a LamCalibrator (arfm.core.lam_auto) to hold its state"
+            )
         lam = calibrator(torch.sqrt(sigma_r2), sigma_l2)
     solution = solve_alpha_from_moments(sigma_r2, sigma_l2, config, lam)
     r = advantages.detach().to(solution.alpha.dtype)
@@ -101,7 +103,9 @@ def arfm_weights(
     weights = softmax_weights(solution.alpha * energy)
     stats = {
         "alpha": solution.alpha,
-        "lam": torch.as_tensor(config.lam if lam is None else lam, dtype=solution.alpha.dtype),
+        "lam": torch.full_like(solution.alpha, config.lam)
+        if lam is None
+        else lam.to(solution.alpha),
         "sigma_r": solution.sigma_r,
         "sigma_l2": solution.sigma_l2,
         "signal": solution.alpha * solution.sigma_r,

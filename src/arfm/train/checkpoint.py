@@ -14,6 +14,12 @@
 A checkpoint is written into a temporary folder and renamed into place, and ``last`` is replaced
 atomically after it: an interruption leaves the previous checkpoint intact and ``last`` pointing
 to a complete one.
+
+Loading runs no code from the files: weights are safetensors, and ``training_state.pt`` holds
+tensors, numbers, strings and containers only, read with ``torch.load(weights_only=True)``
+(files of earlier versions, which stored numpy's RNG state as an array, are read with numpy's
+array reconstruction allowlisted, nothing else). The step of a checkpoint is its folder's name,
+so planning (``arfm bench --dry_run``) reads no checkpoint file at all.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ from arfm.train.policy import load_pretrained
 CHECKPOINTS = "checkpoints"
 CONFIG_FILE = "train_config.json"
 LAST = "last"
+TRAINING_STATE = "training_state.pt"
+STEP_PREFIX = "step_"
 
 
 def save_config(path: Path, config: TrainConfig) -> None:
@@ -59,7 +67,7 @@ def save_checkpoint(
 
     root = Path(out) / CHECKPOINTS
     root.mkdir(parents=True, exist_ok=True)
-    name = f"step_{step:08d}"
+    name = f"{STEP_PREFIX}{step:08d}"
     final = root / name
     tmp = root / f".{name}.tmp-{os.getpid()}"
     if tmp.exists():
@@ -79,11 +87,11 @@ def save_checkpoint(
             "optimizer": optimizer.state_dict(),
             "rng": {
                 "torch": torch.get_rng_state(),
-                "numpy": np.random.get_state(),
+                "numpy": _numpy_rng_state(),
                 "python": random.getstate(),
             },
         },
-        tmp / "training_state.pt",
+        tmp / TRAINING_STATE,
     )
     if final.exists():
         old = root / f".{name}.old-{os.getpid()}"
@@ -139,11 +147,57 @@ def _run_config(path: Path) -> TrainConfig | None:
     return cfg_io.from_dict(TrainConfig, payload)
 
 
+def checkpoint_step(ckpt: Path) -> int:
+    """The step of a checkpoint folder, from its name (``step_00000500`` -> 500); no file is read."""
+    name = Path(ckpt).name
+    digits = name.removeprefix(STEP_PREFIX)
+    if not name.startswith(STEP_PREFIX) or not digits.isdigit():
+        raise ValueError(f"{ckpt} is not a checkpoint folder of arfm train (step_NNNNNNNN)")
+    return int(digits)
+
+
 def load_training_state(ckpt: Path) -> dict:
-    return torch.load(ckpt / "training_state.pt", weights_only=False)
+    """Optimiser state, step, RNG states (and the objective's state) of a checkpoint, loaded
+    without executing anything from the file (see the module docstring)."""
+    path = Path(ckpt) / TRAINING_STATE
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as err:  # noqa: BLE001  (torch raises UnpicklingError or RuntimeError)
+        if "numpy" not in str(err):
+            raise ValueError(f"{path} cannot be read safely: {err}") from err
+    # Written before the RNG state was stored as a tensor: allow numpy arrays, nothing else.
+    with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
+        try:
+            return torch.load(path, weights_only=True)
+        except Exception as err:  # noqa: BLE001
+            raise ValueError(f"{path} cannot be read safely: {err}") from err
+
+
+_NUMPY_ARRAY_GLOBALS = [
+    np._core.multiarray._reconstruct,
+    np.ndarray,
+    np.dtype,
+    type(np.dtype(np.uint32)),
+]
+
+
+def _numpy_rng_state() -> dict:
+    """numpy's global RNG state without numpy objects (a weights_only file holds tensors)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "name": name,
+        "keys": torch.from_numpy(keys.astype(np.int64)),
+        "pos": int(pos),
+        "has_gauss": int(has_gauss),
+        "cached_gaussian": float(cached),
+    }
 
 
 def restore_rng(state: dict) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    saved = state["numpy"]
+    if isinstance(saved, dict):
+        keys = saved["keys"].numpy().astype(np.uint32)
+        saved = (saved["name"], keys, saved["pos"], saved["has_gauss"], saved["cached_gaussian"])
+    np.random.set_state(saved)
     random.setstate(state["python"])
