@@ -173,6 +173,11 @@ def apply_arguments[T](config: T, args: argparse.Namespace) -> T:
     return config
 
 
+def flatten(config: object) -> dict[str, Any]:
+    """{dotted name: value} of every leaf of a nested config (for messages that name options)."""
+    return {name: get_path(config, name) for name, _, _ in iter_leaves(type(config))}
+
+
 def to_dict(config: object) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(config):  # type: ignore[arg-type]

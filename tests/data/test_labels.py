@@ -107,3 +107,59 @@ def test_a_failed_write_leaves_the_previous_labels_intact(metaworld_copy, monkey
         write_labels(metaworld_copy, table, meta)
     assert (metaworld_copy / LABELS_FILE).read_bytes() == before
     assert not [p for p in metaworld_copy.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_same_size_rewrite_of_the_data_makes_the_labels_stale(metaworld_copy):
+    # The failing case of a size-only fingerprint: one episode's actions halved, same byte count.
+    import pyarrow.parquet as pq
+
+    table, meta = _labels_for(metaworld_copy)
+    write_labels(metaworld_copy, table, meta)
+    LabelTable.load(metaworld_copy)  # fresh labels pass
+    data = next((metaworld_copy / "data").rglob("*.parquet"))
+    frames = pq.read_table(data)
+    pq.write_table(frames, data, compression="none", use_dictionary=False)  # the baseline bytes
+    size = data.stat().st_size
+    write_labels(
+        metaworld_copy, table, {**meta, "fingerprint": dataset_fingerprint(metaworld_copy)}
+    )
+    LabelTable.load(metaworld_copy)
+    actions = frames.column("action").to_pylist()
+    episodes = frames.column("episode_index").to_pylist()
+    halved = [
+        [a * 0.5 for a in row] if ep == 0 else row
+        for row, ep in zip(actions, episodes, strict=True)
+    ]
+    column = pa.array(halved, type=frames.schema.field("action").type)
+    frames = frames.set_column(frames.schema.get_field_index("action"), "action", column)
+    pq.write_table(frames, data, compression="none", use_dictionary=False)
+    assert data.stat().st_size == size  # same byte count, other content
+    with pytest.raises(StaleLabelsError, match="another version"):
+        LabelTable.load(metaworld_copy)
+
+
+def test_labels_with_an_old_size_only_fingerprint_are_refused_with_the_reason(metaworld_copy):
+    table, meta = _labels_for(metaworld_copy)
+    write_labels(metaworld_copy, table, {**meta, "fingerprint": "0" * 64})
+    with pytest.raises(StaleLabelsError, match="older arfm"):
+        LabelTable.load(metaworld_copy)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_a_non_finite_label_anywhere_is_refused_naming_episode_and_column(metaworld_copy, bad):
+    table, meta = _labels_for(metaworld_copy)
+    column = table.column("advantage").to_numpy().copy()
+    row = len(column) - 3  # a frame near the end, which training might never sample
+    column[row] = bad
+    table = table.set_column(
+        table.schema.get_field_index("advantage"), "advantage", pa.array(column)
+    )
+    write_labels(metaworld_copy, table, meta)
+    frame = table.column("index")[row].as_py()
+    episode = next(
+        e.episode_index
+        for e in open_dataset(metaworld_copy).episodes
+        if e.from_index <= frame < e.to_index
+    )
+    with pytest.raises(StaleLabelsError, match=f"advantage.*episode {episode}"):
+        LabelTable.load(metaworld_copy)

@@ -16,6 +16,7 @@ partial table behind.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Mapping
@@ -39,27 +40,57 @@ class StaleLabelsError(ValueError):
     """Labels that do not belong to the dataset as it is now."""
 
 
-def dataset_fingerprint(dataset: DatasetMeta | str | Path) -> str:
-    """SHA-256 (hex) of what identifies a dataset's frames: info, tasks, episodes, file sizes.
+FINGERPRINT_VERSION = "v2"
+"""v2: the bytes of every data file; v1 (before): file sizes only, which missed a same-size rewrite."""
+VIDEO_SAMPLE = 1 << 20
+"""Bytes hashed at each end of a video file (its size too): a re-encoded video changes them."""
 
-    Cheap (metadata and file sizes only, no frame data is read) and stable under copying the
-    dataset elsewhere; any re-collection, appended episode or rewritten data file changes it.
+
+def dataset_fingerprint(dataset: DatasetMeta | str | Path) -> str:
+    """``v2:`` + SHA-256 (hex) of what a dataset's frames are: info, tasks, the episode table and
+    the *content* of its data files.
+
+    Every data parquet file is hashed in full (states, actions, rewards, embedded images: what
+    the labels are computed from), a video file by its size and its first and last MiB (hashing
+    gigabytes of video on every training start would cost more than it protects). Stable under
+    copying the dataset elsewhere; any re-collection, appended episode or rewritten data file —
+    even one of the same size — changes it. Computed once per process for files whose sizes and
+    modification times have not changed.
     """
     meta = dataset if isinstance(dataset, DatasetMeta) else open_dataset(dataset)
-    info = json.loads((meta.root / "meta" / "info.json").read_text())
-    files = sorted({ep.data_file for ep in meta.episodes})
-    files += sorted({f for ep in meta.episodes for f in ep.video_files.values()})
-    payload = {
-        "info": info,
-        "tasks": sorted(meta.tasks.items()),
-        "episodes": [
-            [ep.episode_index, ep.length, ep.from_index, ep.to_index, ep.data_file, list(ep.tasks)]
-            for ep in meta.episodes
-        ],
-        "files": [[f, (meta.root / f).stat().st_size] for f in files],
-    }
-    blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
-    return hashlib.sha256(blob).hexdigest()
+    data_files = sorted({ep.data_file for ep in meta.episodes})
+    video_files = sorted({f for ep in meta.episodes for f in ep.video_files.values()})
+    stats = tuple(
+        (f, st.st_size, st.st_mtime_ns)
+        for f in ("meta/info.json", *data_files, *video_files)
+        for st in [(meta.root / f).stat()]
+    )
+    episodes = tuple(
+        (ep.episode_index, ep.length, ep.from_index, ep.to_index, ep.data_file, tuple(ep.tasks))
+        for ep in meta.episodes
+    )
+    tasks = tuple(sorted(meta.tasks.items()))
+    return _fingerprint(str(meta.root.resolve()), stats, episodes, tasks, len(data_files))
+
+
+@functools.lru_cache(maxsize=32)
+def _fingerprint(root: str, stats: tuple, episodes: tuple, tasks: tuple, n_data: int) -> str:
+    base = Path(root)
+    digest = hashlib.sha256()
+    info = json.loads((base / "meta" / "info.json").read_text())
+    head = {"info": info, "tasks": tasks, "episodes": episodes}
+    digest.update(json.dumps(head, sort_keys=True, separators=(",", ":")).encode())
+    for i, (name, size, _) in enumerate(stats[1:]):
+        digest.update(f"\0{name}\0{size}\0".encode())
+        with open(base / name, "rb") as f:
+            if i < n_data:  # a data file: every byte
+                while chunk := f.read(1 << 22):
+                    digest.update(chunk)
+            else:  # a video: both ends
+                digest.update(f.read(VIDEO_SAMPLE))
+                f.seek(max(0, size - VIDEO_SAMPLE))
+                digest.update(f.read(VIDEO_SAMPLE))
+    return f"{FINGERPRINT_VERSION}:{digest.hexdigest()}"
 
 
 def write_labels(root: str | Path, table: pa.Table, metadata: Mapping) -> Path:
@@ -99,12 +130,18 @@ def read_labels(root: str | Path) -> tuple[pa.Table, dict]:
 def validate_labels(root: str | Path, table: pa.Table, metadata: Mapping) -> None:
     """Raise :class:`StaleLabelsError` unless the labels match the dataset at ``root``.
 
-    Checks the fingerprint, the frame count, and that the table's indices are exactly the
-    dataset's global frame indices.
+    Checks the fingerprint, the frame count, that the table's indices are exactly the
+    dataset's global frame indices, and that every float column is finite.
     """
     meta = open_dataset(root)
     hint = f"re-run `arfm label --dataset {root}`"
-    if metadata.get("fingerprint") != dataset_fingerprint(meta):
+    recorded = str(metadata.get("fingerprint", ""))
+    if not recorded.startswith(f"{FINGERPRINT_VERSION}:"):
+        raise StaleLabelsError(
+            f"labels in {root} were written by an older arfm, whose fingerprint of the data "
+            f"cannot tell a rewritten data file from the one labelled; {hint}"
+        )
+    if recorded != dataset_fingerprint(meta):
         raise StaleLabelsError(
             f"labels in {root} were made for another version of the data; {hint}"
         )
@@ -119,6 +156,22 @@ def validate_labels(root: str | Path, table: pa.Table, metadata: Mapping) -> Non
         raise StaleLabelsError(
             f"labels in {root} cover other frame indices than the dataset; {hint}"
         )
+    for name in table.column_names:
+        values = table.column(name).to_numpy()
+        if not np.issubdtype(values.dtype, np.floating):
+            continue
+        bad = np.flatnonzero(~np.isfinite(values))
+        if len(bad):
+            first = int(bad[0])
+            frame = int(table.column("index")[first].as_py())
+            episode = next(
+                (e.episode_index for e in meta.episodes if e.from_index <= frame < e.to_index), "?"
+            )
+            where = f"episode {episode}, frame index {frame}"
+            raise StaleLabelsError(
+                f"labels in {root}: column {name} is {values[first]} at {len(bad)} frame(s), the "
+                f"first in {where}; check that episode's data, then {hint}"
+            )
 
 
 class LabelTable:

@@ -8,7 +8,7 @@
         ema.safetensors                     EMA weights, when the run keeps them
         train_config.json                   the run's configuration again (self-contained)
         training_state.pt                   optimiser state, step, RNG states, the objective's
-                                            running state (lam auto)
+                                            running state (lam auto), the dataset's fingerprint
     OUT/checkpoints/last                    the name of the newest complete checkpoint
 
 A checkpoint is written into a temporary folder and renamed into place, and ``last`` is replaced
@@ -61,6 +61,7 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer,
     ema_state: dict[str, torch.Tensor] | None,
     objective_state: dict[str, torch.Tensor] | None = None,
+    dataset_fingerprint: str | None = None,
 ) -> Path:
     """Write OUT/checkpoints/step_<step> atomically and point ``last`` at it."""
     from safetensors.torch import save_file
@@ -80,6 +81,8 @@ def save_checkpoint(
         )
     save_config(tmp / CONFIG_FILE, config)
     extra = {} if objective_state is None else {"objective": objective_state}
+    if dataset_fingerprint is not None:  # lets a moved copy of the dataset resume the run
+        extra["dataset_fingerprint"] = dataset_fingerprint
     torch.save(
         {
             "step": step,

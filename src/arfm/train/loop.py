@@ -23,15 +23,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import shutil
 import time
 from pathlib import Path
 
 import torch
 from tqdm.auto import tqdm
 
+from arfm import config as cfg_io
 from arfm.core.flow import sample_time
 from arfm.core.reduce import weighted_loss
 from arfm.data.chunks import FrameStore, Selection
+from arfm.locks import LOCK_FILE, OutputBusyError, OutputLock
 from arfm.objectives.base import objective_state
 from arfm.train import checkpoint as ckpt_io
 from arfm.train.augment import augment, draw_factors
@@ -121,11 +125,26 @@ class Trainer:
     """One training run. ``fit()`` trains to ``config.run.steps`` and returns the output folder."""
 
     def __init__(self, config: TrainConfig, resume: bool = False, progress: bool = True):
-        from accelerate import Accelerator
-
         self.out = Path(config.run.out) if config.run.out else default_out(config)
+        if self.out.exists() and not self.out.is_dir():
+            raise TrainingError(f"--out {self.out} is a file: give a folder for the run")
         self.progress = progress
         self.start_step = 0
+        self._lock = None
+        existed = self.out.exists()
+        try:
+            self._setup(config, resume)
+        except BaseException:
+            self.close()
+            # A run refused before it started leaves nothing behind (the lock made the folder).
+            leftover = set(os.listdir(self.out)) if self.out.is_dir() else {"?"}
+            if not existed and leftover <= {LOCK_FILE}:
+                shutil.rmtree(self.out, ignore_errors=True)
+            raise
+
+    def _setup(self, config: TrainConfig, resume: bool) -> None:
+        from accelerate import Accelerator
+
         resume_ckpt = None
         if resume:
             resume_ckpt, config = self._resume_config(config)
@@ -136,6 +155,10 @@ class Trainer:
             )
         self.config = config
         check_dataset(config)
+        from arfm.data.labels import dataset_fingerprint
+
+        self.dataset_fingerprint = dataset_fingerprint(config.data.dataset)
+        self.saved_step = 0
         # First, so that each process builds its policy on its own device.
         mp = config.run.mixed_precision
         if mp == "auto":
@@ -150,6 +173,13 @@ class Trainer:
         )
         self.rank = self.accelerator.process_index
         self.world = self.accelerator.num_processes
+        if self.accelerator.is_main_process:  # before anything is written into the folder
+            try:
+                self._lock = OutputLock(self.out, "arfm train").acquire()
+            except OutputBusyError as err:
+                raise TrainingError(str(err)) from None
+            except OSError as err:
+                raise TrainingError(f"cannot write into --out {self.out}: {err}") from None
         device = self.accelerator.device
         torch.manual_seed(config.run.seed)
         try:
@@ -173,7 +203,7 @@ class Trainer:
             policy_keys(self.pc),
             self.pc.horizon,
             Selection(config.data.tasks, config.data.episodes_per_task, config.profiles),
-            progress=progress and self.accelerator.is_main_process,
+            progress=self.progress and self.accelerator.is_main_process,
             camera_memory_gb=config.data.camera_memory_gb,
         )
         if hasattr(policy, "normalizer"):  # pi0_mini; LeRobot's processors bring their own
@@ -209,16 +239,42 @@ class Trainer:
         except FileNotFoundError as err:
             raise TrainingError(f"--resume: {err}") from err
         saved = ckpt_io.load_config(saved_path)
-        # Only the length of the run may change on resume; anything else would not be "exact".
-        mine = dataclasses.replace(
-            config, run=dataclasses.replace(config.run, steps=saved.run.steps)
-        )
-        if mine != saved:
+        at = ckpt_io.checkpoint_step(ckpt)
+        if config.run.steps < at:
             raise TrainingError(
-                f"--resume: the options differ from the run in {self.out} (only --steps may "
-                f"change); its configuration is in {saved_path}"
+                f"--resume: the run in {self.out} is at step {at} already; --steps "
+                f"{config.run.steps} is below it (pass --steps {at} or more to go on)"
+            )
+        # Only the length of the run may change on resume; anything else would not be "exact".
+        # The folder may have moved (run.out), and the dataset too if it holds the same data.
+        run = dataclasses.replace(config.run, steps=saved.run.steps, out=saved.run.out)
+        mine = dataclasses.replace(config, run=run)
+        if self._same_dataset(mine.data.dataset, saved.data.dataset, ckpt):
+            mine = dataclasses.replace(
+                mine, data=dataclasses.replace(mine.data, dataset=saved.data.dataset)
+            )
+        if mine != saved:
+            was, now = cfg_io.flatten(saved), cfg_io.flatten(mine)
+            diffs = [
+                f"--{k} ({was[k]!r} in the run, {now[k]!r} now)" for k in was if was[k] != now[k]
+            ]
+            raise TrainingError(
+                f"--resume: {'; '.join(diffs)} differ from the run in {self.out}; only --steps "
+                f"may change (its configuration is in {saved_path})"
             )
         return ckpt, config
+
+    @staticmethod
+    def _same_dataset(mine: str, saved: str, ckpt: Path) -> bool:
+        """The same folder (however it is spelled), or a moved copy of the same data."""
+        if Path(mine).resolve() == Path(saved).resolve():
+            return True
+        recorded = ckpt_io.load_training_state(ckpt).get("dataset_fingerprint")
+        if recorded is None or not (Path(mine) / "meta" / "info.json").is_file():
+            return False
+        from arfm.data.labels import dataset_fingerprint
+
+        return dataset_fingerprint(mine) == recorded
 
     def _check_policy_fits_data(self) -> None:
         p, data = self.config.policy, self.store.data
@@ -352,7 +408,10 @@ class Trainer:
             self.out.mkdir(parents=True, exist_ok=True)
             ckpt_io.save_config(self.out / ckpt_io.CONFIG_FILE, cfg)
         writer = self._tensorboard() if main and cfg.run.tensorboard else None
-        log = (self.out / LOG_FILE).open("a") if main else None
+        # A fresh run starts a clean log (an earlier run killed before its first checkpoint
+        # leaves one); a resumed run appends to the log cut back to its checkpoint.
+        log = (self.out / LOG_FILE).open("a" if self.start_step else "w") if main else None
+        self.saved_step = self.start_step
         bar = tqdm(
             total=cfg.run.steps,
             initial=self.start_step,
@@ -375,9 +434,14 @@ class Trainer:
                     row = {"step": done, "train/lr": learning_rate(step, cfg.optim)}
                     row.update({k: float(v) for k, v in metrics.items()})
                     if not math.isfinite(row["train/loss"]):
+                        kept = (
+                            f"the checkpoint of step {self.saved_step} is intact"
+                            if self.saved_step
+                            else "no checkpoint was written"
+                        )
                         raise TrainingError(
                             f"the loss is {row['train/loss']} at step {done}: lower --optim.lr or "
-                            "check the dataset; the last checkpoint is intact"
+                            f"check the dataset and its labels; {kept}"
                         )
                     elapsed = (now - tick) / cfg.run.log_every
                     row["time/step_s"] = elapsed
@@ -411,7 +475,14 @@ class Trainer:
             if self._prefetch is not None:
                 self._prefetch.shutdown(cancel_futures=True)
                 self._prefetch, self._pending = None, {}
+            self.close()
         return self.out
+
+    def close(self) -> None:
+        """Release the run folder's lock (``fit`` does it when it ends)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def save(self, step: int) -> Path | None:
         self.accelerator.wait_for_everyone()
@@ -420,9 +491,12 @@ class Trainer:
         model = self.accelerator.unwrap_model(self.policy)
         ema = self.ema.state_dict() if self.ema is not None else None
         objective = self.objective_state.state_dict() if self.objective_state is not None else None
-        return ckpt_io.save_checkpoint(
-            self.out, step, model, self.config, self.optimizer, ema, objective
-        )
+        path = ckpt_io.save_checkpoint(
+            self.out, step, model, self.config, self.optimizer, ema, objective,
+            dataset_fingerprint=self.dataset_fingerprint,
+        )  # fmt: skip
+        self.saved_step = step
+        return path
 
     def _tensorboard(self):
         try:
