@@ -117,7 +117,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
-        gauss = math.exp(-(r["alpha"] * r["sigma_r"]) ** 2)
+        gauss = math.exp(-((r["alpha"] * r["sigma_r"]) ** 2))
         lam = f"{r['lam']:.3g}" if "lam" in r else "—"
         lines.append(
             f"| {name} | {lam} | {r['alpha']:.3f} | {r['ess_frac']:.3f} | {gauss:.3f} | "

@@ -32,4 +32,6 @@ def test_lam_auto_reaches_the_training_config_from_demo_and_bench():
     bench = BenchConfig("perturbation", "state-go", (0,), "out", lam="auto", target_ess=0.6)
     piped = pipeline_config(bench, "goal", 0)
     assert (piped.lam, piped.target_ess) == ("auto", 0.6)
-    assert pipeline_config(BenchConfig("perturbation", "state-go", (0,), "out"), "goal", 0).lam == 10.0
+    assert (
+        pipeline_config(BenchConfig("perturbation", "state-go", (0,), "out"), "goal", 0).lam == 10.0
+    )

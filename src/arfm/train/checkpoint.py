@@ -165,14 +165,14 @@ def load_training_state(ckpt: Path) -> dict:
     path = Path(ckpt) / TRAINING_STATE
     try:
         return torch.load(path, weights_only=True)
-    except Exception as err:  # noqa: BLE001  (torch raises UnpicklingError or RuntimeError)
+    except Exception as err:
         if "numpy" not in str(err):
             raise ValueError(f"{path} cannot be read safely: {err}") from err
     # Written before the RNG state was stored as a tensor: allow numpy arrays, nothing else.
     with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
         try:
             return torch.load(path, weights_only=True)
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             raise ValueError(f"{path} cannot be read safely: {err}") from err
 
 
