@@ -1,0 +1,120 @@
+"""One writer per run folder, resume that survives moves and names what differs, clean logs."""
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from arfm.train.loop import Trainer, TrainingError
+from tests.synthetic import make_metaworld_like
+from tests.train.conftest import tiny_config
+
+HOLD = """
+import sys, time
+from arfm.locks import OutputLock
+OutputLock(sys.argv[1], "arfm train (holder)").acquire()
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def _log(out):
+    return [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
+
+
+def test_a_second_writer_meets_the_lock_and_a_killed_holder_leaves_none(labelled_dataset, tmp_path):
+    out = tmp_path / "run"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(TrainingError, match=rf"pid {holder.pid} .*another output folder"):
+            Trainer(tiny_config(labelled_dataset, out, method="fm", steps=2), progress=False)
+        assert not (out / "train_config.json").exists()  # nothing written by the refused run
+    finally:
+        holder.kill()
+        holder.wait()
+    # kill -9 released the lock with the process: the folder is usable at once.
+    Trainer(tiny_config(labelled_dataset, out, method="fm", steps=2), progress=False).fit()
+    assert [r["step"] for r in _log(out)] == [1, 2]
+
+
+@pytest.mark.slow
+def test_a_moved_run_with_a_moved_dataset_resumes_and_a_changed_one_is_named(tmp_path, monkeypatch):
+    data = make_metaworld_like(tmp_path / "data", episodes=4, length=16)
+    cfg = tiny_config(data, tmp_path / "run", method="fm", steps=4, save_every=2)
+    Trainer(
+        dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=2)), progress=False
+    ).fit()
+    shutil.move(tmp_path / "run", tmp_path / "moved")
+    shutil.move(data, tmp_path / "data2")
+    moved = dataclasses.replace(
+        cfg,
+        data=dataclasses.replace(cfg.data, dataset=str(tmp_path / "data2")),
+        run=dataclasses.replace(cfg.run, out=str(tmp_path / "moved")),
+    )
+    Trainer(moved, resume=True, progress=False).fit()
+    assert [r["step"] for r in _log(tmp_path / "moved")] == [1, 2, 3, 4]
+
+    # A relative spelling of the same folder is the same dataset.
+    monkeypatch.chdir(tmp_path)
+    relative = dataclasses.replace(
+        moved,
+        data=dataclasses.replace(moved.data, dataset="data2"),
+        run=dataclasses.replace(moved.run, steps=5),
+    )
+    Trainer(relative, resume=True, progress=False).fit()
+    # Another dataset, and another option: both named in the refusal.
+    other = make_metaworld_like(tmp_path / "other", episodes=5, length=16)
+    changed = dataclasses.replace(
+        relative,
+        data=dataclasses.replace(relative.data, dataset=str(other), batch_size=4),
+        run=dataclasses.replace(relative.run, steps=6),
+    )
+    with pytest.raises(
+        TrainingError, match=r"--data\.dataset .*--data\.batch_size \(8 in the run, 4 now\)"
+    ):
+        Trainer(changed, resume=True, progress=False)
+
+
+def test_resume_below_the_checkpoint_step_is_refused(labelled_dataset, tmp_path):
+    out = tmp_path / "run"
+    Trainer(tiny_config(labelled_dataset, out, method="fm", steps=3), progress=False).fit()
+    with pytest.raises(TrainingError, match="at step 3 already; --steps 2 is below it"):
+        Trainer(
+            tiny_config(labelled_dataset, out, method="fm", steps=2), resume=True, progress=False
+        )
+
+
+def test_a_fresh_run_after_an_early_kill_starts_a_clean_log(labelled_dataset, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    stale = [{"step": s, "train/loss": 9.0} for s in range(1, 11)]  # killed before any checkpoint
+    (out / "train_log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in stale))
+    Trainer(tiny_config(labelled_dataset, out, method="fm", steps=3), progress=False).fit()
+    assert [r["step"] for r in _log(out)] == [1, 2, 3]
+
+
+def test_an_output_that_is_a_file_or_read_only_is_refused_before_work(labelled_dataset, tmp_path):
+    target = tmp_path / "out.txt"
+    target.write_text("mine")
+    with pytest.raises(TrainingError, match="is a file"):
+        Trainer(tiny_config(labelled_dataset, target, method="fm"), progress=False)
+    assert target.read_text() == "mine"
+    # A folder that cannot be made (its parent is a file; root ignores read-only modes).
+    with pytest.raises(TrainingError, match="cannot write into --out"):
+        Trainer(tiny_config(labelled_dataset, target / "run", method="fm"), progress=False)
+    if os.geteuid() != 0:
+        locked = tmp_path / "ro"
+        locked.mkdir()
+        locked.chmod(0o500)
+        try:
+            with pytest.raises(TrainingError, match="cannot write into --out"):
+                Trainer(tiny_config(labelled_dataset, locked / "run", method="fm"), progress=False)
+        finally:
+            locked.chmod(0o700)
