@@ -3,15 +3,18 @@
     with OutputLock(out, "arfm train"):      # OUT/.arfm.lock
         ...                                  # write OUT's files
 
-The lock is ``fcntl.flock`` on ``OUT/.arfm.lock`` (a file beside the outputs; for an output that
-is a file, ``.FILE.lock`` beside it). The kernel releases it when the holding process ends, however it ends,
-so a crashed or killed holder never leaves it stuck; the file stays, holding the last holder's
-pid, host, command and start time, which is what a refused writer is told. Inside one process
-the lock is re-entrant per path (the bench holds a run folder's lock while the trainer takes it).
+The lock is ``fcntl.flock`` on ``OUT/.arfm.lock`` (for an output that a command creates by
+renaming a finished folder into place, a dataset, ``.NAME.lock`` beside it). The file holds the
+holder's pid, host, command and start time, which is what a refused writer is told. The kernel
+releases the lock when the holding process ends, however it ends, so a crashed or killed holder
+never leaves it stuck (its file stays until the next holder takes it over); a holder that ends
+normally removes the file. Acquiring checks that the locked file is still the one at the path,
+so removing it cannot let two writers in. Inside one process the lock is re-entrant per path.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -67,15 +70,22 @@ class OutputLock:
             _held[key] = (fd, depth + 1)
             self._key = key
             return self
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise OutputBusyError(
-                f"{self.out} is being written by {describe(self.path)}: wait for it to finish, "
-                "or choose another output folder"
-            ) from None
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise OutputBusyError(
+                    f"{self.out} is being written by {describe(self.path)}: wait for it to "
+                    "finish, or choose another output folder"
+                ) from None
+            try:
+                if os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+                    break  # the file at the path is the one locked
+            except FileNotFoundError:
+                pass
+            os.close(fd)  # its holder removed it meanwhile: lock the new one
         info = {
             "pid": os.getpid(),
             "host": socket.gethostname(),
@@ -96,6 +106,8 @@ class OutputLock:
             _held[self._key] = (fd, depth - 1)
         else:
             del _held[self._key]
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)  # still locked: a waiting writer re-checks the inode
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
         self._key = None

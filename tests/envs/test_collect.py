@@ -252,3 +252,11 @@ def test_cameras_as_videos_decode_close_to_the_rendered_frames(tmp_path):
     item = _open(out)[5]
     decoded = item[CORNER_KEY].numpy().transpose(1, 2, 0) * 255
     assert np.abs(decoded - record["arrays"][CORNER_KEY][5]).mean() < 12  # lossy AV1
+
+
+def test_a_killed_collections_unfinished_folder_is_removed_by_the_next(tmp_path):
+    out = tmp_path / "ds"
+    stale = tmp_path / ".ds.incomplete-999999"  # what kill -9 of an earlier collect left
+    (stale / "data").mkdir(parents=True)
+    collect(_small(out))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]

@@ -53,3 +53,29 @@ def test_repo_id_finds_a_local_dataset(libero_copy, monkeypatch, capsys):
     argv = ["label", "--repo_id", libero_copy.name, "--workers", "1", "--progress", "false"]
     assert main([*argv, "--plots", "false"]) == 0
     assert (libero_copy / LABELS_FILE).is_file()
+
+
+def test_label_refuses_a_busy_or_unwritable_dataset_before_labelling(libero_copy, capsys):
+    import subprocess
+    import sys
+
+    from arfm.locks import lock_path
+
+    argv = ["label", "--dataset", str(libero_copy), "--workers", "1", "--progress", "false"]
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from arfm.locks import OutputLock; "
+         "OutputLock(sys.argv[1], 'arfm collect', file=True).acquire(); print('held', flush=True); "
+         "time.sleep(60)", str(libero_copy)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"pid {holder.pid}" in err and "arfm collect" in err
+        assert not (libero_copy / LABELS_FILE).exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert lock_path(libero_copy, file=True).parent == libero_copy.parent
+    assert main(["label"]) == 2 and "give --dataset" in capsys.readouterr().err

@@ -77,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from arfm.envs.collect import collect
+    from arfm.locks import OutputBusyError
 
     try:
         config = CollectConfig(
@@ -96,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
         )
         out = collect(config)
-    except (ValueError, FileExistsError) as err:
+    except (ValueError, FileExistsError, OutputBusyError) as err:
         print(f"arfm collect: error: {err}", file=sys.stderr)
         return 2
     meta = json.loads((out / "meta" / "arfm_collection.json").read_text())

@@ -77,6 +77,8 @@ from arfm.envs.observation import (
 from arfm.envs.profiles import CORRUPTION_PROFILES, profile_indices
 from arfm.envs.seeds import MAX_EPISODES, collection_state_seed, corruption_rng
 from arfm.envs.suites import INSTRUCTIONS, MAX_STEPS, TASK_IDS, get_suite, resolve_tasks
+from arfm.io import check_writable
+from arfm.locks import OutputLock
 
 ACTION_KEY = "action"
 REWARD_KEY = "next.reward"
@@ -333,18 +335,27 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
 
 
 def collect(config: CollectConfig) -> Path:
-    """Play and record the collection described by ``config``; the dataset directory."""
+    """Play and record the collection described by ``config``; the dataset directory.
+
+    One collection per destination at a time (a lock beside it, :mod:`arfm.locks`); holding it,
+    the unfinished folders of earlier collections that were killed are removed first.
+    """
+    out = Path(config.out).expanduser().absolute()
+    check_destination(out, config.overwrite)
+    check_writable(out.parent, "the dataset")
+    with OutputLock(out, "arfm collect", file=True):
+        for stale in out.parent.glob(f".{out.name}.incomplete-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        return _collect(config, out)
+
+
+def _collect(config: CollectConfig, out: Path) -> Path:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    out = Path(config.out).expanduser().absolute()
-    check_destination(out, config.overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.incomplete-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
     jobs = plan_episodes(config)
     tasks = resolve_tasks(config.suite, config.tasks)
     # The `datasets` library draws a progress bar for every episode LeRobot writes.

@@ -30,7 +30,7 @@ def _dataset_root(args: argparse.Namespace) -> Path:
     if args.dataset is not None:
         return args.dataset
     if args.repo_id is None:
-        raise SystemExit("arfm label: error: give --dataset DIR (or --repo_id of a local dataset)")
+        raise ValueError("give --dataset DIR (or --repo_id of a local dataset)")
     from huggingface_hub.constants import HF_HOME
 
     # LeRobot's default location of local datasets (lerobot.utils.constants.HF_LEROBOT_HOME).
@@ -41,14 +41,15 @@ def _dataset_root(args: argparse.Namespace) -> Path:
 def run(args: argparse.Namespace) -> int:
     """Label the dataset, write its side table, summary and plots, print a short report."""
     from arfm.data.episodes import DatasetError
+    from arfm.locks import OutputBusyError
     from arfm.rewards.labeller import label_dataset
     from arfm.rewards.profiles import ranking_figures
 
-    root = _dataset_root(args)
     try:
+        root = _dataset_root(args)
         cfg = config.apply_arguments(LabelConfig(), args)
         result = label_dataset(root, cfg, repo_id=args.repo_id)
-    except (DatasetError, FileNotFoundError, ValueError) as err:
+    except (DatasetError, FileNotFoundError, ValueError, OutputBusyError) as err:
         print(f"arfm label: error: {err}", file=sys.stderr)
         return 2
     s = result.summary

@@ -37,7 +37,9 @@ from arfm import __version__
 from arfm.config import to_dict
 from arfm.core.returns import leave_one_out_advantage, return_to_go
 from arfm.data.episodes import DatasetError, DatasetMeta, open_dataset
-from arfm.data.labels import dataset_fingerprint, write_labels, write_summary
+from arfm.data.labels import LABELS_FILE, dataset_fingerprint, write_labels, write_summary
+from arfm.io import check_writable
+from arfm.locks import OutputLock
 from arfm.rewards import presets
 from arfm.rewards.components import COMPONENTS, WEIGHTS, weighted_sum
 from arfm.rewards.config import LabelConfig
@@ -163,10 +165,16 @@ def label_dataset(
     Everything that can be checked before the work starts (keys, episode lengths, suites) is
     checked first; a bad episode found while labelling stops the run before anything is written.
     """
+    meta = open_dataset(root)  # a missing or broken dataset is reported as such, first
+    check_writable(meta.root, LABELS_FILE)
+    with OutputLock(meta.root, "arfm label", file=True):
+        return _label_dataset(meta, cfg, repo_id)
+
+
+def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None) -> LabelResult:
     from arfm.rewards import plots
 
     started = time.perf_counter()
-    meta = open_dataset(root)
     collection = load_collection(meta.root)
     inputs = resolve_inputs(meta, cfg, collection)
     for ep in meta.episodes:
