@@ -113,7 +113,7 @@ class OutputLock:
         self._key = None
 
     def __enter__(self) -> OutputLock:
-        return self.acquire()
+        return self if self._key is not None else self.acquire()  # acquired before: as it is
 
     def __exit__(self, *exc) -> None:
         self.release()

@@ -42,6 +42,20 @@ def test_eval_bad_arguments_name_the_problem(tmp_path, capsys, args, message):
     assert message in capsys.readouterr().err and not out.exists()
 
 
+def test_eval_refuses_an_unwritable_output_before_evaluating(tmp_path, capsys, monkeypatch):
+    from arfm.eval import runner
+
+    def never(*args, **kwargs):
+        raise AssertionError("evaluated although the output cannot be written")
+
+    monkeypatch.setattr(runner.Runner, "run", never)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    args = ["eval", "--suite", "tiny", "--policy", "expert", "--out", str(blocker / "r.json")]
+    assert main(args) == 2
+    assert "cannot write r.json into" in capsys.readouterr().err
+
+
 def test_eval_needs_a_policy_or_a_checkpoint(tmp_path):
     with pytest.raises(SystemExit):
         main(["eval", "--suite", "tiny", "--out", str(tmp_path / "r.json")])

@@ -14,6 +14,7 @@ from arfm import config as cfg_io
 from arfm.bench.report import grid_table, noise_label, plot_sr_vs_noise, plot_training, pool
 from arfm.bench.stages import (
     PipelineConfig,
+    check_pipeline,
     read_log,
     say,
     stage_collect,
@@ -21,7 +22,8 @@ from arfm.bench.stages import (
     stage_label,
     stage_train,
 )
-from arfm.io import atomic_write_json
+from arfm.io import atomic_write_json, check_writable
+from arfm.locks import OutputLock
 
 #: The demo's settings are the pipeline's defaults.
 DemoConfig = PipelineConfig
@@ -125,9 +127,15 @@ def _reinbot_lines(rows: list[dict]) -> list[str]:
 
 
 def run_demo(cfg: DemoConfig) -> Path:
-    started = time.perf_counter()
     root = Path(cfg.out)
-    root.mkdir(parents=True, exist_ok=True)
+    check_pipeline(cfg, root)  # every option, before anything is written
+    check_writable(root, "the demo's outputs")
+    with OutputLock(root, "arfm demo"):
+        return _run_demo(cfg, root)
+
+
+def _run_demo(cfg: DemoConfig, root: Path) -> Path:
+    started = time.perf_counter()
     atomic_write_json(root / "demo_config.json", cfg_io.to_dict(cfg))
     data = root / "data"
     stage_collect(cfg, data)

@@ -33,7 +33,8 @@ from arfm.bench.report import (
     pool_seeds,
 )
 from arfm.core.alpha import AlphaSolverConfig
-from arfm.io import atomic_write_json
+from arfm.io import atomic_write_json, check_writable
+from arfm.locks import OutputLock
 
 PROTOCOLS = ("multitask", "perturbation")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
@@ -112,6 +113,14 @@ class BenchConfig:
             )
         if not self.seeds:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
+        from arfm.train.config import METHODS
+
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            raise ValueError(
+                f"--methods: {', '.join(unknown) or 'none given'}; the methods are "
+                f"{', '.join(METHODS)}"
+            )
 
     @property
     def noise(self) -> tuple[float, ...]:
@@ -218,10 +227,22 @@ def _trained(run: Path, steps: int) -> bool:
         return False
 
 
-def run_bench(cfg: BenchConfig) -> Path:
-    started = time.perf_counter()
+def check_bench(cfg: BenchConfig) -> None:
+    """Every stage configuration of the run, built before any work (stages.check_pipeline)."""
     root = Path(cfg.out)
-    root.mkdir(parents=True, exist_ok=True)
+    for suite in BENCH_PRESETS[cfg.preset].suites:
+        for seed in cfg.seeds:
+            stages.check_pipeline(pipeline_config(cfg, suite, seed), root)
+
+
+def run_bench(cfg: BenchConfig) -> Path:
+    """Train and evaluate what is missing, then write the tables. No lock on the whole --out:
+    two benches with disjoint --methods may share it; each dataset, run folder and evaluation
+    takes its own lock, so overlapping work meets a clear error instead of mixing."""
+    started = time.perf_counter()
+    check_bench(cfg)
+    root = Path(cfg.out)
+    check_writable(root, "the bench's outputs")
     for suite in BENCH_PRESETS[cfg.preset].suites:
         data = root / "data" / suite
         base = pipeline_config(cfg, suite, cfg.seeds[0])
@@ -234,9 +255,10 @@ def run_bench(cfg: BenchConfig) -> Path:
                 paths = {s: eval_path(root, suite, method, seed, s) for s in cfg.noise}
                 if all(p.is_file() for p in paths.values()):
                     continue  # e.g. results/ copied into a fresh --out: no checkpoint needed
-                stages.stage_train(dc, data, method, run)
-                summarise_run(run, summary_path(root, suite, method, seed))
-                stages.evaluate_run(dc, run, paths)
+                with OutputLock(paths[cfg.noise[0]].parent, "arfm bench (evaluation)"):
+                    stages.stage_train(dc, data, method, run)
+                    summarise_run(run, summary_path(root, suite, method, seed))
+                    stages.evaluate_run(dc, run, paths)
     return write_tables(cfg, time.perf_counter() - started)
 
 
@@ -406,6 +428,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no_progress", action="store_true", help="no progress bars")
 
 
+def parse_seeds(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise ValueError(
+            f"--seeds must be integers separated by commas, e.g. 0,1,2; got {text!r}"
+        ) from None
+
+
 def run(args) -> int:
     import sys
 
@@ -413,7 +444,7 @@ def run(args) -> int:
         cfg = BenchConfig(
             protocol=args.protocol,
             preset=args.preset,
-            seeds=tuple(int(s) for s in args.seeds.split(",") if s.strip()),
+            seeds=parse_seeds(args.seeds),
             out=args.out,
             methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
             workers=args.workers,
@@ -422,6 +453,7 @@ def run(args) -> int:
             target_ess=args.target_ess,
         )
         if args.dry_run:
+            check_bench(cfg)
             items = plan(cfg)
             for item in items:
                 print(f"  [{'done' if item['done'] else 'todo'}] {item['what']}")

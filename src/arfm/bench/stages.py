@@ -74,7 +74,7 @@ def say(msg: str) -> None:
 
 
 def stage_collect(cfg: PipelineConfig, data: Path) -> None:
-    from arfm.envs.collect import COLLECTION_META, CollectConfig, collect
+    from arfm.envs.collect import COLLECTION_META, collect
 
     if (data / COLLECTION_META).is_file():
         say(f"dataset: reusing {data}")
@@ -82,19 +82,41 @@ def stage_collect(cfg: PipelineConfig, data: Path) -> None:
     say(
         f"collecting {cfg.episodes_per_task} episodes x {len(cfg.tasks) or 'all'} tasks of suite {cfg.suite}"
     )
-    collect(
-        CollectConfig(
-            suite=cfg.suite,
-            out=str(data),
-            episodes_per_task=cfg.episodes_per_task,
-            tasks=cfg.tasks or None,
-            image_size=cfg.image_size,
-            workers=cfg.workers,
-            seed=cfg.seed,
-            overwrite=data.exists(),  # only an unfinished collection can be here
-            progress=cfg.progress,
-        )
+    collect(collect_config(cfg, data))
+
+
+def collect_config(cfg: PipelineConfig, data: Path):
+    from arfm.envs.collect import CollectConfig
+
+    return CollectConfig(
+        suite=cfg.suite,
+        out=str(data),
+        episodes_per_task=cfg.episodes_per_task,
+        tasks=cfg.tasks or None,
+        image_size=cfg.image_size,
+        workers=cfg.workers,
+        seed=cfg.seed,
+        overwrite=data.exists(),  # only an unfinished collection can be here
+        progress=cfg.progress,
     )
+
+
+def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
+    """Build every configuration the stages will build, before the first stage runs: a bad
+    option (preset, suite, tasks, lambda, noise, ...) fails here, before any work and before
+    anything is written."""
+    from arfm.envs.suites import resolve_tasks
+
+    try:
+        resolve_tasks(cfg.suite, cfg.tasks or None)
+    except ValueError as err:
+        raise ValueError(
+            f"{err}; give --tasks of suite {cfg.suite!r} (an empty --tasks '' takes all of them)"
+        ) from None
+    collect_config(cfg, root / "data")
+    for method in cfg.methods:
+        train_config(cfg, root / "data", method, root / "runs" / method)
+    runner_config(cfg)
 
 
 def stage_label(cfg: PipelineConfig, data: Path) -> dict:
@@ -164,26 +186,36 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     and seed meets the same states (and the same action-noise streams).
     """
     from arfm.eval.learned import load_adapter
-    from arfm.eval.runner import Runner, RunnerConfig
+    from arfm.eval.runner import Runner
 
     todo = [s for s, p in paths.items() if not p.is_file()]
     if todo:
         adapter, _ = load_adapter(run, seed=cfg.seed)
-        n_tasks = len(cfg.tasks) if cfg.tasks else 10
-        runner_cfg = RunnerConfig(
-            suite=cfg.suite,
-            tasks=cfg.tasks or None,
-            episodes_per_task=cfg.eval_episodes_per_task,
-            n_envs=min(40, cfg.eval_episodes_per_task * n_tasks),
-            workers=cfg.workers,
-            seed=0,
-        )
-        with Runner(runner_cfg) as runner:
+        with Runner(runner_config(cfg)) as runner:
             for sigma in todo:
                 say(f"eval {run} at noise {sigma:g}")
                 paths[sigma].parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_json(paths[sigma], runner.run(adapter, noise_std=sigma))
     return {f"{s:g}": json.loads(p.read_text()) for s, p in paths.items()}
+
+
+def runner_config(cfg: PipelineConfig):
+    """The evaluation settings: the runner's seed-0 states whatever the training seed."""
+    from arfm.envs.suites import resolve_tasks
+    from arfm.eval.runner import RunnerConfig
+
+    n_tasks = len(resolve_tasks(cfg.suite, cfg.tasks or None))
+    config = RunnerConfig(
+        suite=cfg.suite,
+        tasks=cfg.tasks or None,
+        episodes_per_task=cfg.eval_episodes_per_task,
+        n_envs=min(40, cfg.eval_episodes_per_task * n_tasks),
+        workers=cfg.workers,
+        seed=0,
+    )
+    for sigma in cfg.noise:
+        dataclasses.replace(config, noise_std=sigma)  # every sigma validated
+    return config
 
 
 def stage_eval(cfg: PipelineConfig, method: str, run: Path, out: Path) -> dict[str, dict]:

@@ -133,6 +133,8 @@ def build_policy(args: argparse.Namespace) -> tuple[Any, str, int | None]:
 
 def run(args: argparse.Namespace) -> int:
     from arfm.eval.runner import Runner
+    from arfm.io import check_writable
+    from arfm.locks import OutputBusyError, OutputLock
 
     out = Path(args.out)
     try:
@@ -156,11 +158,15 @@ def run(args: argparse.Namespace) -> int:
         )
         for sigma in args.noise:
             replace(config, noise_std=sigma)  # validate every sigma before the first run
-    except (ValueError, FileNotFoundError) as err:
+        check_writable(out.parent, out.name)
+        if args.video_dir:
+            check_writable(args.video_dir, "videos")
+        lock = OutputLock(out, "arfm eval", file=True).acquire()
+    except (ValueError, FileNotFoundError, OutputBusyError) as err:
         print(f"arfm eval: error: {err}", file=sys.stderr)
         return 2
     runs = []
-    with Runner(config) as runner:
+    with lock, Runner(config) as runner:
         for sigma in args.noise:
             result = runner.run(policy, noise_std=sigma)
             runs.append(result)

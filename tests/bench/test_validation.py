@@ -1,0 +1,41 @@
+"""arfm demo and arfm bench check every option before the first stage and leave nothing behind."""
+
+import pytest
+
+from arfm.cli import main
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--preset", "bogus"], "unknown preset 'bogus'"),
+        (["--suite", "tiny"], "give --tasks of suite 'tiny'"),
+        (["--lam", "nan"], "lam must be a finite number > 0"),
+        (["--lam", "auto", "--target_ess", "1.5"], "target_ess must be in (0, 1)"),
+        (["--noise", "0,2"], "noise must be sigmas in [0, 1]"),
+        (["--eval_episodes_per_task", "0"], "eval_episodes_per_task must be >= 1"),
+    ],
+)
+def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, message):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--methods", "fm,bogus"], "--methods: bogus; the methods are fm, fm_oracle"),
+        (["--seeds", "a,b"], "--seeds must be integers separated by commas"),
+        (["--seeds", ""], "--seeds needs at least one seed"),
+        (["--lam", "-1"], "lam must be a finite number > 0"),
+    ],
+)
+@pytest.mark.parametrize("mode", [["--dry_run"], []])
+def test_bench_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, message, mode):
+    out = tmp_path / "bench"
+    base = ["bench", "--protocol", "multitask", "--preset", "ci", "--out", str(out)]
+    assert main([*base, *args, *mode]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
