@@ -95,7 +95,11 @@ def open_dataset(root: str | Path) -> DatasetMeta:
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():
         raise FileNotFoundError(f"{root} is not a LeRobotDataset root: {info_path} is missing")
-    info = json.loads(info_path.read_text())
+    try:
+        info = json.loads(info_path.read_text())
+        info["features"], info["data_path"], info["fps"], info["total_frames"]  # noqa: B018
+    except (ValueError, KeyError, TypeError) as err:
+        raise DatasetError(f"{info_path} is not a valid LeRobot info file ({err!r})") from None
     version = info.get("codebase_version")
     if version != CODEBASE_VERSION:
         raise DatasetError(
@@ -119,7 +123,13 @@ def open_dataset(root: str | Path) -> DatasetMeta:
     for key in video_keys:
         wanted += [f"videos/{key}/chunk_index", f"videos/{key}/file_index"]
         wanted += [f"videos/{key}/from_timestamp"]
-    rows = pa.concat_tables(pq.read_table(p, columns=wanted) for p in episode_files).to_pylist()
+    tables = []
+    for path in episode_files:
+        try:
+            tables.append(pq.read_table(path, columns=wanted))
+        except (pa.ArrowException, OSError) as err:
+            raise DatasetError(f"{path} cannot be read as episode metadata: {err}") from None
+    rows = pa.concat_tables(tables).to_pylist()
     episodes = []
     for row in sorted(rows, key=lambda r: r["dataset_from_index"]):
         video_files, video_from_s = {}, {}
@@ -145,8 +155,13 @@ def open_dataset(root: str | Path) -> DatasetMeta:
             )
         )
 
+    _check_episodes(root, info, episodes)
     # LeRobot writes the tasks as a pandas frame indexed by the task string (column ``task``).
-    tasks_table = pq.read_table(root / "meta" / "tasks.parquet")
+    tasks_path = root / "meta" / "tasks.parquet"
+    try:
+        tasks_table = pq.read_table(tasks_path)
+    except (pa.ArrowException, OSError) as err:
+        raise DatasetError(f"{tasks_path} cannot be read: {err}") from None
     task_column = "task" if "task" in tasks_table.column_names else "__index_level_0__"
     tasks = {
         int(i): str(task)
@@ -164,6 +179,32 @@ def open_dataset(root: str | Path) -> DatasetMeta:
         episodes=tuple(episodes),
         tasks=tasks,
     )
+
+
+def _check_episodes(root: Path, info: dict, episodes: list[EpisodeMeta]) -> None:
+    """The episode table agrees with info.json and the files it names exist."""
+    total = sum(e.length for e in episodes)
+    if int(info["total_frames"]) != total:
+        raise DatasetError(
+            f"{root}: meta/info.json says total_frames {info['total_frames']}, its episodes hold "
+            f"{total} frames; the dataset's metadata is inconsistent"
+        )
+    for e in episodes:
+        if e.to_index - e.from_index != e.length:
+            raise DatasetError(
+                f"{root}: episode {e.episode_index} has length {e.length} but frame indices "
+                f"[{e.from_index}, {e.to_index})"
+            )
+    files: dict[str, list[int]] = {}
+    for e in episodes:
+        for f in (e.data_file, *e.video_files.values()):
+            files.setdefault(f, []).append(e.episode_index)
+    for f, eps in files.items():
+        if not (root / f).is_file():
+            raise DatasetError(
+                f"{root}: {f} is missing (it holds episode(s) {eps[0]}"
+                f"{f'-{eps[-1]}' if len(eps) > 1 else ''}); the dataset is incomplete"
+            )
 
 
 def _check_keys(meta: DatasetMeta, keys: Sequence[str], where: str) -> None:

@@ -73,6 +73,12 @@ def check_dataset(config: TrainConfig) -> Path:
         raise TrainingError("no dataset: pass --dataset DIR (a LeRobotDataset v3.0 root)")
     if not (root / "meta" / "info.json").is_file():
         raise TrainingError(f"{root} is not a LeRobotDataset root (no meta/info.json)")
+    from arfm.data.episodes import DatasetError, open_dataset
+
+    try:
+        open_dataset(root)  # a broken dataset is reported as such, not as a label problem
+    except (DatasetError, FileNotFoundError) as err:
+        raise TrainingError(f"the dataset cannot be used: {err}") from None
     return root
 
 
@@ -88,20 +94,17 @@ def check_inputs(config: TrainConfig, label_columns: tuple[str, ...] = ()):
     who = f"--method {objective.name}"
     if config.data.sampling == "advantage" and not objective.needs_advantages:
         who = "--data.sampling advantage"
-    from arfm.data.labels import LabelTable
+    from arfm.data.labels import LABELS_FILE, LabelTable
 
+    if not (root / LABELS_FILE).is_file():
+        raise TrainingError(
+            f"{who} needs labels ({', '.join(columns)}), but {root} has none "
+            f"({LABELS_FILE}): run `arfm label --dataset {root}` first"
+        )
     try:
         labels = LabelTable.load(root)
-    except FileNotFoundError as err:
-        raise TrainingError(
-            f"{who} needs labels ({', '.join(columns)}), but {root} has "
-            f"none: run `arfm label --dataset {root}` first ({err})"
-        ) from err
-    except ValueError as err:  # stale labels: they do not match the dataset any more
-        raise TrainingError(
-            f"the labels in {root} do not match the dataset: {err}. "
-            f"Re-run `arfm label --dataset {root}`."
-        ) from err
+    except ValueError as err:  # stale or invalid labels; the message says what to do
+        raise TrainingError(f"the labels do not match the dataset: {err}") from None
     missing = [c for c in columns if c not in labels.columns]
     if missing:
         raise TrainingError(
