@@ -97,7 +97,7 @@ def open_dataset(root: str | Path) -> DatasetMeta:
         raise FileNotFoundError(f"{root} is not a LeRobotDataset root: {info_path} is missing")
     try:
         info = json.loads(info_path.read_text())
-        info["features"], info["data_path"], info["fps"], info["total_frames"]  # noqa: B018
+        info["features"], info["data_path"], info["fps"], info["total_frames"]
     except (ValueError, KeyError, TypeError) as err:
         raise DatasetError(f"{info_path} is not a valid LeRobot info file ({err!r})") from None
     version = info.get("codebase_version")
