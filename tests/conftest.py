@@ -4,6 +4,9 @@ import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One thread count for every test, whatever else loads the machine (arfm.threads would adapt to
+# the load; a resumed run must run with the thread count of the run it compares with).
+os.environ.setdefault("OMP_NUM_THREADS", str(len(os.sched_getaffinity(0))))
 
 import pytest
 import torch

@@ -118,3 +118,21 @@ def test_an_output_that_is_a_file_or_read_only_is_refused_before_work(labelled_d
                 Trainer(tiny_config(labelled_dataset, locked / "run", method="fm"), progress=False)
         finally:
             locked.chmod(0o700)
+
+
+def test_a_resumed_run_keeps_the_thread_count_it_started_with(labelled_dataset, tmp_path):
+    import torch
+
+    out = tmp_path / "run"
+    cfg = tiny_config(labelled_dataset, out, method="fm", steps=2)
+    first = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, threads=1))
+    before = torch.get_num_threads()
+    try:
+        Trainer(first, progress=False).fit()
+        longer = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=3))
+        torch.set_num_threads(2)
+        resumed = Trainer(longer, resume=True, progress=False)  # threads not given: the run's
+        assert resumed.threads == 1 and torch.get_num_threads() == 1
+        resumed.fit()
+    finally:
+        torch.set_num_threads(before)

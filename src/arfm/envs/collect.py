@@ -79,6 +79,7 @@ from arfm.envs.seeds import MAX_EPISODES, collection_state_seed, corruption_rng
 from arfm.envs.suites import INSTRUCTIONS, MAX_STEPS, TASK_IDS, get_suite, resolve_tasks
 from arfm.io import check_writable
 from arfm.locks import OutputLock
+from arfm.threads import claim
 
 ACTION_KEY = "action"
 REWARD_KEY = "next.reward"
@@ -260,6 +261,9 @@ _worker_player: EpisodePlayer | None = None
 
 def _init_worker() -> None:
     global _worker_player
+    from arfm.threads import worker_threads
+
+    worker_threads()
     _worker_player = EpisodePlayer()
 
 
@@ -369,6 +373,7 @@ def _collect(config: CollectConfig, out: Path) -> Path:
     local_player = None
     try:
         if config.workers > 1:
+            claim(config.workers)  # a training started beside it leaves these cores alone
             pool = ProcessPoolExecutor(
                 config.workers,
                 mp_context=multiprocessing.get_context("spawn"),

@@ -98,6 +98,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"{doc['image_size']} Default: the policy's, else {d.image_size}.",
     )
     parser.add_argument("--seed", type=int, default=d.seed, help=f"{doc['seed']} Default {d.seed}.")
+    parser.add_argument(
+        "--threads", type=int, default=None, metavar="N",
+        help="CPU threads of PyTorch for the policy (default: the cores the load leaves free)",
+    )  # fmt: skip
     parser.add_argument("--videos", type=int, default=0, metavar="K", help=doc["video_episodes"])
     parser.add_argument("--video_dir", default=None, metavar="DIR", help=doc["video_dir"])
 
@@ -135,9 +139,11 @@ def run(args: argparse.Namespace) -> int:
     from arfm.eval.runner import Runner
     from arfm.io import check_writable
     from arfm.locks import OutputBusyError, OutputLock
+    from arfm.threads import configure_threads
 
     out = Path(args.out)
     try:
+        configure_threads(args.threads)
         if out.is_dir():
             raise ValueError(f"--out {out} is a directory; give the path of a JSON file")
         policy, name, policy_image_size = build_policy(args)

@@ -129,6 +129,9 @@ class _SlotGroup:
 
 def _worker_main(conn, image_size: int, video_size: int) -> None:
     import arfm.envs  # noqa: F401  (sets MUJOCO_GL before MuJoCo loads in this process)
+    from arfm.threads import worker_threads
+
+    worker_threads()
 
     group = _SlotGroup(image_size, video_size)
     try:
@@ -158,6 +161,9 @@ class EnvPool:
         if workers == 1:
             self._local = _SlotGroup(image_size, video_size)
             return
+        from arfm.threads import claim
+
+        claim(workers)  # a training started beside it leaves these cores alone
         ctx = multiprocessing.get_context("spawn")
         for _ in range(workers):
             parent, child = ctx.Pipe()

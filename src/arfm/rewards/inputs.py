@@ -295,8 +295,11 @@ def init_worker(
 ) -> None:
     import cv2
 
-    # One process per core already; OpenCV's own threads would only compete with the others.
+    from arfm.threads import worker_threads
+
+    # One process per core already; OpenCV's and PyTorch's own threads would only compete.
     cv2.setNumThreads(1)
+    worker_threads()
     _WORKER.update(
         meta=open_dataset(root), inputs=inputs, cfg=cfg, recorded_success=recorded_success
     )

@@ -53,6 +53,7 @@ from arfm.rewards.inputs import (
     worker_job,
 )
 from arfm.rewards.profiles import Collection, load_collection, ranking
+from arfm.threads import claim
 
 PLOTS_DIR = "arfm_plots"
 DEFAULT_CONFIG = LabelConfig()
@@ -76,6 +77,7 @@ def _label_episodes(
                 )
                 bar.update(ep.length)
         else:
+            claim(n_workers)  # a training started beside it leaves these cores alone
             pool = ProcessPoolExecutor(
                 max_workers=n_workers,
                 mp_context=mp.get_context("spawn"),

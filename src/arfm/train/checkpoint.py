@@ -8,7 +8,8 @@
         ema.safetensors                     EMA weights, when the run keeps them
         train_config.json                   the run's configuration again (self-contained)
         training_state.pt                   optimiser state, step, RNG states, the objective's
-                                            running state (lam auto), the dataset's fingerprint
+                                            running state (lam auto), the dataset's fingerprint,
+                                            the CPU thread count
     OUT/checkpoints/last                    the name of the newest complete checkpoint
 
 A checkpoint is written into a temporary folder and renamed into place, and ``last`` is replaced
@@ -62,6 +63,7 @@ def save_checkpoint(
     ema_state: dict[str, torch.Tensor] | None,
     objective_state: dict[str, torch.Tensor] | None = None,
     dataset_fingerprint: str | None = None,
+    threads: int | None = None,
 ) -> Path:
     """Write OUT/checkpoints/step_<step> atomically and point ``last`` at it."""
     from safetensors.torch import save_file
@@ -83,6 +85,8 @@ def save_checkpoint(
     extra = {} if objective_state is None else {"objective": objective_state}
     if dataset_fingerprint is not None:  # lets a moved copy of the dataset resume the run
         extra["dataset_fingerprint"] = dataset_fingerprint
+    if threads is not None:  # a resumed run computes with the same thread count
+        extra["threads"] = threads
     torch.save(
         {
             "step": step,

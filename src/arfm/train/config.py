@@ -155,6 +155,8 @@ class RunConfig:
     """Write a checkpoint every this many steps (and at the end)."""
     log_every: int = 1
     """Append a line to train_log.jsonl every this many steps."""
+    threads: int | None = None
+    """CPU threads of PyTorch in this process (none: as many cores as the load leaves free, see arfm.threads; a resumed run keeps the count it started with)."""
     mixed_precision: Literal["auto", "no", "bf16"] = "auto"
     """bf16 autocast: auto = on a GPU only."""
     tensorboard: bool = False
@@ -165,6 +167,8 @@ class RunConfig:
             raise ValueError(f"run.steps must be >= 1, got {self.steps}")
         if self.save_every < 1 or self.log_every < 1:
             raise ValueError("run.save_every and run.log_every must be >= 1")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"run.threads must be >= 1, got {self.threads}")
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from arfm.core.reduce import weighted_loss
 from arfm.data.chunks import FrameStore, Selection
 from arfm.locks import LOCK_FILE, OutputBusyError, OutputLock
 from arfm.objectives.base import objective_state
+from arfm.threads import configure_threads
 from arfm.train import checkpoint as ckpt_io
 from arfm.train.augment import augment, draw_factors
 from arfm.train.config import TrainConfig
@@ -157,6 +158,10 @@ class Trainer:
                 "another --out"
             )
         self.config = config
+        saved_threads = None
+        if resume_ckpt is not None:
+            saved_threads = ckpt_io.load_training_state(resume_ckpt).get("threads")
+        self.threads = configure_threads(config.run.threads or saved_threads)
         check_dataset(config)
         from arfm.data.labels import dataset_fingerprint
 
@@ -250,7 +255,9 @@ class Trainer:
             )
         # Only the length of the run may change on resume; anything else would not be "exact".
         # The folder may have moved (run.out), and the dataset too if it holds the same data.
-        run = dataclasses.replace(config.run, steps=saved.run.steps, out=saved.run.out)
+        run = dataclasses.replace(
+            config.run, steps=saved.run.steps, out=saved.run.out, threads=saved.run.threads
+        )
         mine = dataclasses.replace(config, run=run)
         if self._same_dataset(mine.data.dataset, saved.data.dataset, ckpt):
             mine = dataclasses.replace(
@@ -496,7 +503,7 @@ class Trainer:
         objective = self.objective_state.state_dict() if self.objective_state is not None else None
         path = ckpt_io.save_checkpoint(
             self.out, step, model, self.config, self.optimizer, ema, objective,
-            dataset_fingerprint=self.dataset_fingerprint,
+            dataset_fingerprint=self.dataset_fingerprint, threads=self.threads,
         )  # fmt: skip
         self.saved_step = step
         return path

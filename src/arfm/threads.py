@@ -1,0 +1,106 @@
+"""How many CPU threads an arfm process gives PyTorch, so that work sharing a machine does not
+oversubscribe it.
+
+PyTorch takes one intra-op thread per core by default, whatever else runs. On a 2-core machine a
+training step beside a second training, or beside a 2-worker collection, then costs several
+times its time alone (``benchmarks/threads.py`` measures it). arfm chooses instead:
+
+    threads = max(1, cores - busy),   busy = max(1-minute load average, threads claimed)
+
+where *claimed* counts the threads that other live arfm processes on this machine took (each
+writes its choice to ``$TMPDIR/arfm-threads/<pid>`` and removes it when it ends; the file of a
+process that died is ignored). The load average sees every other program, the claims see arfm
+processes that started a moment ago, before the load average has caught up. An explicit number
+(``--run.threads``, ``arfm eval --threads``) or ``OMP_NUM_THREADS`` in the environment wins.
+Worker processes (collection, labelling, evaluation environments) use one thread each, and their
+parent claims one core per worker.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+CLAIMS = Path(tempfile.gettempdir()) / "arfm-threads"
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def claimed_by_others() -> int:
+    """Threads that other live arfm processes on this machine took."""
+    total = 0
+    with contextlib.suppress(OSError):
+        for path in CLAIMS.iterdir():
+            if not path.name.isdigit() or int(path.name) == os.getpid():
+                continue
+            if not _alive(int(path.name)):
+                with contextlib.suppress(OSError):
+                    path.unlink()
+                continue
+            with contextlib.suppress(OSError, ValueError):
+                total += int(path.read_text() or 0)
+    return total
+
+
+def choose_threads(requested: int | None = None) -> int:
+    """The number of threads to use (see the module docstring)."""
+    if requested is not None:
+        if requested < 1:
+            raise ValueError(f"threads must be >= 1, got {requested}")
+        return requested
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) >= 1:
+        return int(env)
+    cores = available_cores()
+    busy = max(os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0, claimed_by_others())
+    return max(1, min(cores, round(cores - busy)))
+
+
+def configure_threads(requested: int | None = None) -> int:
+    """Choose the count, give it to PyTorch and claim it for as long as this process lives."""
+    import torch
+
+    n = choose_threads(requested)
+    torch.set_num_threads(n)
+    claim(n)
+    return n
+
+
+def claim(n: int) -> None:
+    """Tell other arfm processes that this one keeps ``n`` cores busy (its own threads, or its
+    worker processes), until it ends."""
+    with contextlib.suppress(OSError):
+        CLAIMS.mkdir(parents=True, exist_ok=True)
+        mine = CLAIMS / str(os.getpid())
+        mine.write_text(str(n))
+        atexit.register(_unclaim, mine)
+
+
+def _unclaim(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.unlink()
+
+
+def worker_threads() -> None:
+    """In a worker process: one thread (the parent counted one core per worker)."""
+    import torch
+
+    torch.set_num_threads(1)
