@@ -65,7 +65,7 @@ def test_train_cli_shortcuts_and_dotted_options_override_the_preset():
     assert cfg.data.tasks == ("a", "b") and cfg.policy == PRESETS["tiny"].policy
     help_text = parser.format_help()
     common, full = help_text.split("all options")
-    assert "--lam FLOAT, --objective.solver.lam FLOAT" in common
+    assert "--lam FLOAT|{auto}, --objective.solver.lam FLOAT|{auto}" in common
     assert "--objective.solver.lam" not in full
     assert "--optim.lr" in help_text and "Peak learning rate" in help_text
 

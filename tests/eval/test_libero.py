@@ -86,6 +86,6 @@ def test_summary_has_wilson_intervals():
     }
     s = libero.summarise(info, noise_std=0.1)
     assert s["eval/sr"] == 0.75 and s["eval/n_episodes"] == 4
-    lo, hi = s["eval/ci95"]
+    lo, hi = s["eval/sr_ci95"]
     assert lo < 0.75 < hi
     assert [t["sr"] for t in s["tasks"]] == [0.5, 1.0]

@@ -32,6 +32,9 @@ def test_label_command_writes_labels_summary_and_plots(libero_copy, capsys):
     assert out.rstrip().splitlines()[-1] == (
         "mean over tasks: rho_rank n/a, AUC_success n/a, rho(length|success) n/a"
     )
+    assert not [
+        line for line in out.splitlines() if line.rstrip().endswith(":") and "ranking" not in line
+    ]
     summary = json.loads((libero_copy / SUMMARY_FILE).read_text())
     assert summary["config"]["group"] == "all" and summary["config"]["standardize"] is False
     assert summary["config"]["gamma"] == 0.99 and summary["components"]["missing"] == {}

@@ -136,3 +136,28 @@ def test_a_resumed_run_keeps_the_thread_count_it_started_with(labelled_dataset, 
         resumed.fit()
     finally:
         torch.set_num_threads(before)
+
+
+def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path, monkeypatch):
+    from arfm.policies.pi0_mini import Pi0Mini
+
+    original, calls = Pi0Mini.forward, []
+
+    def nan_from(step):
+        def forward(self, *args, **kwargs):
+            calls.append(1)
+            out = original(self, *args, **kwargs)
+            return out * float("nan") if len(calls) >= step else out
+
+        return forward
+
+    monkeypatch.setattr(Pi0Mini, "forward", nan_from(1))
+    with pytest.raises(TrainingError, match="loss is nan at step 1.*no checkpoint was written"):
+        Trainer(
+            tiny_config(labelled_dataset, tmp_path / "a", method="fm", steps=3), progress=False
+        ).fit()
+    calls.clear()
+    monkeypatch.setattr(Pi0Mini, "forward", nan_from(3))
+    cfg = tiny_config(labelled_dataset, tmp_path / "b", method="fm", steps=4, save_every=1)
+    with pytest.raises(TrainingError, match="at step 3.*the checkpoint of step 2 is intact"):
+        Trainer(cfg, progress=False).fit()

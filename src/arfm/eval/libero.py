@@ -86,7 +86,7 @@ def summarise(info: dict, noise_std: float) -> dict:
     lo, hi = wilson_interval(wins, total) if total else (float("nan"), float("nan"))
     return {
         "eval/sr": wins / total if total else float("nan"),
-        "eval/ci95": [lo, hi],
+        "eval/sr_ci95": [lo, hi],
         "eval/n_episodes": total,
         "noise_std": noise_std,
         "tasks": tasks,

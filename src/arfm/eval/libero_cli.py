@@ -23,17 +23,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from arfm.eval.libero import LiberoUnavailable, check_libero, evaluate_libero
+    from arfm.io import check_writable
+    from arfm.locks import OutputBusyError, OutputLock
 
     try:
         check_libero()
         sigmas = [float(s) for s in args.noise.split(",") if s.strip()]
-        for sigma in sigmas:
-            out = Path(args.out) / f"{args.suite}-noise{sigma:g}.json"
-            r = evaluate_libero(args.checkpoint, args.suite, args.episodes, sigma, args.seed,
-                                args.n_envs, args.device, out)  # fmt: skip
-            lo, hi = r["eval/ci95"]
-            print(f"sigma {sigma:g}: SR {r['eval/sr']:.3f} [{lo:.3f}, {hi:.3f}] -> {out}")
-    except (LiberoUnavailable, ValueError, FileNotFoundError) as err:
+        check_writable(args.out, "the evaluation JSONs")
+        with OutputLock(args.out, "arfm libero"):
+            for sigma in sigmas:
+                out = Path(args.out) / f"{args.suite}-noise{sigma:g}.json"
+                r = evaluate_libero(args.checkpoint, args.suite, args.episodes, sigma, args.seed,
+                                    args.n_envs, args.device, out)  # fmt: skip
+                lo, hi = r["eval/sr_ci95"]
+                print(f"sigma {sigma:g}: SR {r['eval/sr']:.3f} [{lo:.3f}, {hi:.3f}] -> {out}")
+    except (LiberoUnavailable, ValueError, FileNotFoundError, OutputBusyError) as err:
         print(f"arfm libero: error: {err}", file=sys.stderr)
         return 2
     return 0
