@@ -152,12 +152,12 @@ def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path,
         return forward
 
     monkeypatch.setattr(Pi0Mini, "forward", nan_from(1))
-    with pytest.raises(TrainingError, match="loss is nan at step 1.*no checkpoint was written"):
+    with pytest.raises(TrainingError, match=r"loss is nan at step 1.*no checkpoint was written"):
         Trainer(
             tiny_config(labelled_dataset, tmp_path / "a", method="fm", steps=3), progress=False
         ).fit()
     calls.clear()
     monkeypatch.setattr(Pi0Mini, "forward", nan_from(3))
     cfg = tiny_config(labelled_dataset, tmp_path / "b", method="fm", steps=4, save_every=1)
-    with pytest.raises(TrainingError, match="at step 3.*the checkpoint of step 2 is intact"):
+    with pytest.raises(TrainingError, match=r"at step 3.*the checkpoint of step 2 is intact"):
         Trainer(cfg, progress=False).fit()
