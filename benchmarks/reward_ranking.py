@@ -1,4 +1,4 @@
-"""How well each reward preset's advantages rank demonstrations (SPEC §2a), per suite.
+"""How well each reward preset's advantages rank demonstrations (docs/rewards.md), per suite.
 
 ``measure`` labels a collected dataset with the ``paper`` preset, then with the ``default``
 preset (leaving the default labels in place, as ``arfm bench`` uses them), and keeps the

@@ -88,7 +88,7 @@ def test_default_settings_reach_the_documented_accuracy(sigma_r, sigma_l2, lam):
 
 
 def test_small_lambda_limit_matches_the_closed_form():
-    # For small c = lam sigma_R / sigma_L^2, alpha* ~= lam / (2 sigma_L^2) (SPEC §4).
+    # For small c = lam sigma_R / sigma_L^2, alpha* ~= lam / (2 sigma_L^2) (docs/algorithm.md).
     adv, losses = batch_with_moments(1.0, 1e-3)
     alpha = float(solve_alpha(adv, losses, lam=1e-5, alpha_min=1e-4, iters=60, tol=0.0))
     # Next term: sqrt(x) ~= c/2 (1 - 1.5 x), x = 2.5e-5 here.

@@ -1,4 +1,4 @@
-"""Global-batch statistics under torch.distributed (SPEC §5), in 2 CPU processes over gloo."""
+"""Global-batch statistics under torch.distributed (docs/algorithm.md), in 2 CPU processes over gloo."""
 
 import pytest
 import torch

@@ -1,4 +1,4 @@
-"""The two reward presets (SPEC §2a): ``paper`` pinned to golden labels, ``default`` on hand-made
+"""The two reward presets (docs/rewards.md): ``paper`` pinned to golden labels, ``default`` on hand-made
 episodes (slowed down, stalled and failed, resampled, other units)."""
 
 import numpy as np

@@ -65,7 +65,7 @@ def write_report(cfg: DemoConfig, root: Path, evals: dict, labels: dict, seconds
         "Methods: " + "; ".join(f"**{m}** — {METHOD_NOTES[m]}" for m in evals) + ".\n",
         f"ARFM used λ = {lam_text(cfg)}. λ has units (loss² per unit of advantage); with the paper's "
         "5e-4 and these per-sample losses alpha* would sit at its floor and ARFM would be plain "
-        "flow matching (SPEC §4). Mean alpha* over training: "
+        "flow matching (docs/algorithm.md). Mean alpha* over training: "
         + ", ".join(f"{m} {sum(v) / len(v):.3g}" for m, v in alpha.items() if v)
         + "; mean ESS/B: "
         + ", ".join(f"{m} {sum(v) / len(v):.3f}" for m, v in ess.items() if v)

@@ -1,4 +1,4 @@
-"""`arfm bench`: the paper's multi-task and action-perturbation experiments (SPEC §7).
+"""`arfm bench`: the paper's multi-task and action-perturbation experiments (docs/benchmark.md).
 
 For every suite of a bench preset: one quality-diverse dataset (collected and labelled once);
 for every (method, training seed): one pi0_mini run on it (reinbot: pi0_mini's ReinboT variant);

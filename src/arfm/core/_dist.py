@@ -1,4 +1,4 @@
-"""Global-batch reductions: identity in one process, all-reduce under torch.distributed (SPEC §5).
+"""Global-batch reductions: identity in one process, all-reduce under torch.distributed (docs/algorithm.md).
 
 Every batch statistic of the weights (sigma_R^2, sigma_L^2, the softmax normaliser, the batch
 size) goes through these helpers, so that N processes compute exactly what one process would

@@ -1,4 +1,4 @@
-"""The adaptive scaling factor alpha* of ARFM (paper Algorithm 1, Corollaries 1-2; SPEC §4).
+"""The adaptive scaling factor alpha* of ARFM (paper Algorithm 1, Corollaries 1-2; docs/algorithm.md).
 
 Under the paper's Assumptions 1-3 (advantages ~ N(0, sigma_R^2), per-sample losses with variance
 sigma_L^2), the trade-off between the RL signal and the gradient variance is
@@ -12,7 +12,7 @@ sigma_L^2), the trade-off between the RL signal and the gradient variance is
 (Corollary 2). F is increasing for x > 0, so bisection finds the unique root; the minimiser of J
 over [alpha_min, alpha_max] is that root clipped to the interval.
 
-Decisions of SPEC §4: bisection runs on x in [alpha_min^2 sigma_R^2, alpha_max^2 sigma_R^2] (the
+Decisions (docs/algorithm.md): bisection runs on x in [alpha_min^2 sigma_R^2, alpha_max^2 sigma_R^2] (the
 paper prints [sigma^2 alpha_min, sigma^2 alpha_max], kept as ``paper_literal_range``); when F > 0
 (< 0) on the whole range the answer is alpha_min (alpha_max); sigma_R = 0 gives alpha_min (the
 weights are uniform whatever alpha), sigma_L = 0 with sigma_R > 0 gives alpha_max (J is then

@@ -1,4 +1,4 @@
-"""The flow-matching time convention of arfm — stated here once, used everywhere (SPEC §1).
+"""The flow-matching time convention of arfm — stated here once, used everywhere (docs/algorithm.md).
 
 We follow LeRobot's / openpi's pi0 convention so that LeRobot policies plug in unchanged:
 

@@ -1,4 +1,4 @@
-"""The one reduction of arfm: per-element losses -> per-sample losses [B] -> one scalar (SPEC §1, §5).
+"""The one reduction of arfm: per-element losses -> per-sample losses [B] -> one scalar (docs/algorithm.md, §5).
 
 Masks select; they never multiply. A padded chunk step whose prediction is NaN or inf therefore
 cannot leak into the loss or its gradient (NaN * 0 is NaN; ``torch.where`` drops it).
@@ -67,7 +67,7 @@ def per_sample_mse(
     action_is_pad: torch.Tensor | None = None,
     action_dim: int | None = None,
 ) -> torch.Tensor:
-    """SPEC §1's per-sample flow-matching loss: MSE of ``pred`` vs ``target`` [B, H, D_a] over
+    """The per-sample flow-matching loss (docs/algorithm.md): MSE of ``pred`` vs ``target`` [B, H, D_a] over
     the valid chunk steps and the real action dimensions. Returns [B]."""
     if pred.shape != target.shape or pred.dim() != 3:
         raise ValueError(

@@ -1,4 +1,4 @@
-"""Return-to-go and the leave-one-out advantage R* (paper Eq. RL_adv; SPEC §3).
+"""Return-to-go and the leave-one-out advantage R* (paper Eq. RL_adv; docs/algorithm.md).
 
 Frames of many episodes are concatenated into one array [N]; ``episode_index`` [N] says which
 episode each frame belongs to (each episode's frames contiguous and in time order, as in a

@@ -1,4 +1,4 @@
-"""Per-sample weights of the training objectives (SPEC §5). All weights are constants for the
+"""Per-sample weights of the training objectives (docs/algorithm.md). All weights are constants for the
 gradient and are normalised over the *global* batch: under torch.distributed they sum to 1 over
 all processes together (use :func:`arfm.core.reduce.weighted_loss`, which accounts for the
 gradient averaging of data parallelism).
@@ -74,7 +74,7 @@ def arfm_weights(
     calibrator: LamCalibrator | None = None,
     **solver_kwargs,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """ARFM weights w_i = softmax_i(alpha* R_i) and their diagnostics (SPEC §4-§5).
+    """ARFM weights w_i = softmax_i(alpha* R_i) and their diagnostics (docs/algorithm.md).
 
     ``losses`` are the per-sample flow-matching losses of this batch (detached here: alpha* and
     the weights are constants for the gradient). ``solver_kwargs`` are the fields of

@@ -1,4 +1,4 @@
-"""The label side table ``arfm_labels.parquet`` in a dataset's root (SPEC §3).
+"""The label side table ``arfm_labels.parquet`` in a dataset's root (docs/algorithm.md).
 
 LeRobot's preprocessors drop batch columns they do not know, so per-frame labels live beside the
 dataset, keyed by its global frame ``index``, and a training loop looks them up per batch::

@@ -1,4 +1,4 @@
-"""Action perturbation of the evaluation protocol (SPEC §7).
+"""Action perturbation of the evaluation protocol (docs/benchmark.md).
 
 Every executed action gets independent Gaussian noise N(0, sigma^2) on each of its dimensions,
 in the environment's action space, and is then clipped to the action bounds [-1, 1].

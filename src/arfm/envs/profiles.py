@@ -5,7 +5,7 @@ i.i.d. action noise below std 0.5 barely changes their outcomes (ENVIRONMENT.md)
 :class:`CorruptionProfile` perturbs a whole episode in one of a few ways, so that the
 demonstrations of one task differ in quality and some fail:
 
-- ``noise_std``: i.i.d. Gaussian noise on every action dimension (like SPEC §7, but larger);
+- ``noise_std``: i.i.d. Gaussian noise on every action dimension (like the evaluation's action perturbation, docs/benchmark.md, but larger);
 - ``jitter_std`` / ``jitter_steps``: temporally correlated noise (an Ornstein-Uhlenbeck offset with
   stationary std ``jitter_std`` and correlation time ``jitter_steps``), which the closed loop
   cannot average out the way it averages white noise, so the arm wobbles and loses grasps;

@@ -1,4 +1,4 @@
-"""Fast offscreen rendering of Meta-World cameras on the CPU (SPEC §9).
+"""Fast offscreen rendering of Meta-World cameras on the CPU (docs/benchmark.md).
 
 MuJoCo's default visual quality (shadow maps, 4x MSAA, floor reflections) renders a 64 px frame
 at about 10 frames/s on one CPU core with Mesa; with shadows, MSAA and reflections off and the

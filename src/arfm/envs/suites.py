@@ -2,7 +2,7 @@
 
 Every suite lives in :data:`SUITES`. ``long``, ``goal`` and ``object`` are pairwise disjoint (the
 continual-learning protocol trains on them in sequence; their letters L, G, O are the ones of the
-stage strings in SPEC §7, after LIBERO-Long/-Goal/-Object); ``long`` is the long-horizon suite of
+stage strings in docs/benchmark.md, after LIBERO-Long/-Goal/-Object); ``long`` is the long-horizon suite of
 the few-shot protocol. ``mt10`` is Meta-World's standard MT10 and ``tiny`` two short, easy tasks
 for tests. Suite membership was chosen from measured expert success (``benchmarks/envs.py
 profiles``): every task of ``goal``, ``object`` and ``tiny`` has a clean-expert success rate of

@@ -1,4 +1,4 @@
-"""arfm.eval: evaluation on the embedded Meta-World benchmark (SPEC §7).
+"""arfm.eval: evaluation on the embedded Meta-World benchmark (docs/benchmark.md).
 
 - :mod:`arfm.eval.protocol`  the policy interface the runner drives
 - :mod:`arfm.eval.runner`    ``Runner(RunnerConfig(...)).run(policy) -> dict``

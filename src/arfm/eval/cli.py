@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=noise_list,
         default=(0.0,),
         metavar="S1,S2",
-        help="Action-noise sigmas, one evaluation each (SPEC §7). Default 0.",
+        help="Action-noise sigmas, one evaluation each (docs/benchmark.md). Default 0.",
     )
     parser.add_argument(
         "--episodes_per_task",

@@ -22,7 +22,7 @@ class RunnerConfig:
     episodes_per_task: int = 50
     """Episodes per task, from fixed evaluation initial states 0..episodes_per_task-1."""
     noise_std: float = 0.0
-    """sigma of the Gaussian noise added to every executed action (SPEC §7)."""
+    """sigma of the Gaussian noise added to every executed action (docs/benchmark.md)."""
     n_action_steps: int | None = None
     """Actions executed per chunk before the next policy call; None: the policy's n_action_steps, else the whole chunk."""
     max_steps: int | None = None

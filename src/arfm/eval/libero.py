@@ -1,5 +1,5 @@
 """LIBERO evaluation of a LeRobot policy through LeRobot's own LIBERO environment and
-evaluation loop, with the action perturbation of SPEC §7.
+evaluation loop, with the action perturbation of docs/benchmark.md.
 
 LIBERO is not part of arfm's dependencies: it needs ``pip install "lerobot[libero]==0.6.1"``
 (robosuite 1.4, mujoco 3.x, the LIBERO package) and downloads its scene assets from the

@@ -1,4 +1,4 @@
-"""Evaluation metrics of SPEC §7: success rate with its 95% Wilson interval, and NBT."""
+"""Evaluation metrics of docs/benchmark.md: success rate with its 95% Wilson interval, and NBT."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
 def negative_backward_transfer(
     sr_after_stage: Sequence[float], sr_after_last: Sequence[float]
 ) -> float:
-    """NBT of a continual-learning sequence of T stages (SPEC §7):
+    """NBT of a continual-learning sequence of T stages (docs/benchmark.md):
 
         NBT = 1 / (T - 1) * sum_{i < T} max(0, SR_i - SR_i^T)
 

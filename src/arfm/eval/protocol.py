@@ -30,7 +30,7 @@ rows carry their last observation and their actions are ignored, so row i is alw
 episode between two ``reset`` calls.
 
 A learned flow policy implements it by wrapping ``policy.sample_actions(obs, num_steps=10)``
-(``[B, H, D_a]``, SPEC §1): :class:`arfm.eval.learned.FlowPolicyAdapter` does, and
+(``[B, H, D_a]``, docs/algorithm.md): :class:`arfm.eval.learned.FlowPolicyAdapter` does, and
 ``arfm eval --checkpoint`` loads a trained pi0_mini through it (:mod:`arfm.eval.loaders`).
 """
 

@@ -1,4 +1,4 @@
-"""ARFM: w_i = softmax_i(alpha* R*_i), alpha* re-solved on every batch (paper Alg. 1-2, SPEC §4-5).
+"""ARFM: w_i = softmax_i(alpha* R*_i), alpha* re-solved on every batch (paper Alg. 1-2, docs/algorithm.md).
 
     L^tau_1(theta) = sum_i w_i(alpha*) || v_theta(A^tau_i, o_i) - u(A^tau_i | A_i) ||^2
     alpha* = argmin_alpha  sigma_L^2 (e^{2 a^2 sigma_R^2} - e^{a^2 sigma_R^2}) - lam a sigma_R^2
@@ -27,7 +27,7 @@ class AdaptiveReinforcedFlowMatching:
     solver: AlphaSolverConfig = field(default_factory=AlphaSolverConfig)
     """lambda, alpha range, bisection iterations and tolerance of Algorithm 1."""
     paper_exp_energy: bool = False
-    """Use Algorithm 2's printed logits alpha* exp(R) instead of alpha* R (a typo, SPEC §5)."""
+    """Use Algorithm 2's printed logits alpha* exp(R) instead of alpha* R (a typo, docs/algorithm.md)."""
     name: str = "arfm"
     needs_advantages: bool = True
     state: LamCalibrator | None = field(default=None, init=False, compare=False, repr=False)

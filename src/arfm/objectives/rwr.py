@@ -1,4 +1,4 @@
-"""Reward-weighted regression on the flow loss: w_i = softmax_i(R*_i / beta) (SPEC §5).
+"""Reward-weighted regression on the flow loss: w_i = softmax_i(R*_i / beta) (docs/algorithm.md).
 
 The fixed-temperature baseline: ARFM with a constant alpha = 1 / beta, so that comparing the two
 isolates what the adaptive alpha* adds.

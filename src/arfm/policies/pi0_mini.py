@@ -358,7 +358,7 @@ class Pi0Mini(nn.Module):
         return self.per_sample_loss(batch, noise=noise, time=time)
 
     def per_sample_loss(self, batch: dict, noise=None, time=None) -> torch.Tensor:
-        """Flow-matching loss per sample [B] (SPEC §1), padded chunk steps masked."""
+        """Flow-matching loss per sample [B] (docs/algorithm.md), padded chunk steps masked."""
         actions, noise, time = self.flow_inputs(batch, noise, time)
         prefix, valid = self.embed_prefix(batch)
         _, v = self.joint_forward(prefix, valid, interpolate(actions, noise, time), time)

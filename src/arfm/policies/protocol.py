@@ -45,7 +45,7 @@ class FlowPolicy(Protocol):
         noise: torch.Tensor | None = None,
         time: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Flow-matching loss of each sample [B] (SPEC §1: mean over valid chunk steps and real
+        """Flow-matching loss of each sample [B] (docs/algorithm.md: mean over valid chunk steps and real
         action dims). ``noise`` [B, H, D_a] and ``time`` [B] are drawn inside when None."""
         ...
 

@@ -1,4 +1,4 @@
-"""arfm.rewards: the paper's 13 dense reward components and the dataset labeller (SPEC §2-3).
+"""arfm.rewards: the paper's 13 dense reward components and the dataset labeller (docs/rewards.md, docs/algorithm.md).
 
 - :mod:`arfm.rewards.config`        RewardConfig, SegmentationConfig, LabelConfig
 - :mod:`arfm.rewards.components`    the component table (names, weights, inputs) and formulas

@@ -1,6 +1,6 @@
 """The 13 dense reward components of the paper (Table "Dense reward components and weights").
 
-``COMPONENTS`` is the one table of names, weights and inputs (SPEC §2); everything else in arfm
+``COMPONENTS`` is the one table of names, weights and inputs (docs/rewards.md); everything else in arfm
 reads it. Each component is a function of one episode returning a reward per frame [T]:
 
     img_mse_*    exp(-k_mse MSE(o_t, o*_t)), images scaled to [0, 1]
@@ -15,7 +15,7 @@ reads it. Each component is a function of one episode returning a reward per fra
     action_acc   -|a_{t-2} - 2 a_{t-1} + a_t|^2                          (0 at t < 2)
     success      1{episode successful}, on every frame
 
-That is the ``paper`` preset. The ``default`` preset (:mod:`arfm.rewards.presets`, SPEC §2a)
+That is the ``paper`` preset. The ``default`` preset (:mod:`arfm.rewards.presets`, docs/rewards.md)
 keeps the components and weights and changes their form: bounded components c enter as c - 1,
 the MSEs and smoothness terms are divided by their dataset means, and ``success`` is the cost
 "task not yet done at frame t" (:func:`not_done_cost`) plus a failure cost.
@@ -82,7 +82,7 @@ def weighted_sum(components: Mapping[str, np.ndarray]) -> np.ndarray:
     """The dense reward [T]: sum of weight * component over the components present, in table order.
 
     Components absent from ``components`` contribute nothing; their weight is not given to the
-    others (SPEC §2).
+    others (docs/rewards.md).
     """
     unknown = set(components) - set(WEIGHTS)
     if unknown:

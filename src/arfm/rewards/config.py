@@ -1,4 +1,4 @@
-"""The configs of reward labelling (frozen, validated on construction; SPEC §2-3).
+"""The configs of reward labelling (frozen, validated on construction; docs/rewards.md, docs/algorithm.md).
 
 Kept apart from the code that uses them so that building the ``arfm label`` command line imports
 no image library.
@@ -15,7 +15,7 @@ PRESETS = ("default", "paper")
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Constants of the reward components that the paper leaves open (SPEC §2, §2a)."""
+    """Constants of the reward components that the paper leaves open (docs/rewards.md, §2a)."""
 
     preset: Literal["default", "paper"] = "default"
     """default: the 13 components and the paper's weights, fixed to rank quality: (a) each smoothness term and each MSE divided by its dataset mean (unit-free; scales in arfm_labels.json), (b) bounded components as costs c - 1 (progress counted in gripper sub-goals against its group's reference S_ref, the low median over successful episodes; pauses do not count), (c) success as -1 per frame until the task is done plus, on a failed episode's last frame, the total cost of the costliest successful episode of its group (every failure ranks below every success); paper: the table read literally. See docs/rewards.md."""
@@ -75,7 +75,7 @@ class SegmentationConfig:
 
 @dataclass(frozen=True)
 class LabelConfig:
-    """What ``arfm label`` computes and how (SPEC §2-3)."""
+    """What ``arfm label`` computes and how (docs/rewards.md, docs/algorithm.md)."""
 
     camera_main: str | None = "auto"
     """Main (agent-view) camera key; auto = the layout's default; none = leave its components out."""

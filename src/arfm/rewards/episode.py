@@ -84,7 +84,7 @@ def subgoals_counted(seg: Segmentation, length: int) -> np.ndarray:
     return 1.0 + before.astype(np.float64)
 
 
-# The default preset's per-episode values (SPEC §2a, arfm.rewards.presets): bounded components as
+# The default preset's per-episode values (docs/rewards.md, arfm.rewards.presets): bounded components as
 # costs c - 1; the MSEs raw and the smoothness terms as the paper's, because the labeller divides
 # both by their dataset means; progress as the count n(t) of gripper sub-goals, which the labeller
 # measures against its group's reference S_ref; success as the cost "not yet done".

@@ -1,4 +1,4 @@
-"""Label every frame of a LeRobotDataset: the dense reward, return-to-go and advantage (SPEC §2-3).
+"""Label every frame of a LeRobotDataset: the dense reward, return-to-go and advantage (docs/rewards.md, docs/algorithm.md).
 
 1. Inputs: the layout is detected from the dataset's keys (Meta-World as written by
    ``arfm collect``, LIBERO as ported to LeRobot, or neither) and gives the default camera and

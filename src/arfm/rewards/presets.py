@@ -1,4 +1,4 @@
-"""The default reward preset: the paper's 13 components and weights, made to rank (SPEC §2a).
+"""The default reward preset: the paper's 13 components and weights, made to rank (docs/rewards.md).
 
 The ``paper`` preset reads the reward table literally (:data:`arfm.rewards.episode.COMPUTE`).
 Read literally it does not rank demonstrations by quality, for three general reasons; the

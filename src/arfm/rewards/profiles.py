@@ -5,7 +5,7 @@ profile and success, and the profiles with their ``quality_rank`` (0 = clean exp
 worse). The labeller reads success and suites from it; :func:`ranking` measures how well per-episode
 scores (the episode mean of the standardised advantage, or any return) rank the episodes of each
 task: by profile quality (Spearman, negative = right), by outcome (AUC) and, among successful
-episodes, by length (Spearman, negative = right) (SPEC §2a).
+episodes, by length (Spearman, negative = right) (docs/rewards.md).
 
 The reader follows :func:`arfm.envs.collect.collection_metadata` (``corruption_profiles`` with
 ``index``, ``name``, ``quality_rank``; per episode ``profile_index``, ``profile`` (the name),

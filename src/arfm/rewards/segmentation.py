@@ -1,4 +1,4 @@
-"""Sub-goal segmentation of an episode (ReinboT's key frames; SPEC §2).
+"""Sub-goal segmentation of an episode (ReinboT's key frames; docs/rewards.md).
 
 An episode of T frames is cut at key frames:
 

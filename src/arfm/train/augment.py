@@ -1,4 +1,4 @@
-"""Image augmentation of SPEC §8, per sample and vectorised, driven by an explicit generator.
+"""The paper's image augmentation (docs/benchmark.md), per sample and vectorised, driven by an explicit generator.
 
 brightness and contrast in [0.8, 1.2], saturation in [0.5, 1.5], hue in [-0.05, 0.05] (turns),
 sharpness in [0.5, 1.5]; the same definitions as torchvision's ``adjust_*`` functions (tested

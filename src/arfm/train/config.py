@@ -50,7 +50,7 @@ class DataConfig:
     sampling_unit: Literal["frame", "episode"] = "frame"
     """The advantage a frame is drawn by: its own R*, or the mean R* of its episode."""
     augment: bool = True
-    """Image augmentation of SPEC §8 in pixels mode (brightness, contrast, saturation, hue, sharpness)."""
+    """The paper's image augmentation (docs/benchmark.md) in pixels mode (brightness, contrast, saturation, hue, sharpness)."""
     camera_memory_gb: float = 16.0
     """Decode all camera frames up front when they take at most this many GiB, else batch by batch (0: always by batch)."""
 
@@ -121,7 +121,7 @@ class ObjectiveConfig:
     rwr_beta: float = 1.0
     """RWR temperature beta (alpha = 1 / beta)."""
     paper_exp_energy: bool = False
-    """arfm: weight by softmax(alpha* exp(R)) as Algorithm 2 prints (SPEC §5 calls it a typo)."""
+    """arfm: weight by softmax(alpha* exp(R)) as Algorithm 2 prints (docs/algorithm.md calls it a typo)."""
     reinbot: ReinboTConfig = field(default_factory=ReinboTConfig)
     """ReinboT's RTG tokens, expectile regression and fusion (reinbot)."""
 

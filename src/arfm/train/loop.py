@@ -1,6 +1,6 @@
 """The training loop shared by every objective: per-sample losses -> weights -> one scalar.
 
-    per_sample = policy(batch, noise, time)                       # [B], SPEC §1
+    per_sample = policy(batch, noise, time)                       # [B], docs/algorithm.md
     w, stats   = objective.weights(per_sample.detach(), R*)       # [B], global-batch statistics
     loss       = weighted_loss(per_sample, w)                     # sum_i w_i L_i
                + extras["aux_loss"]                               # when the policy returns one

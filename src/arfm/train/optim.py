@@ -1,4 +1,4 @@
-"""AdamW and the cosine-with-warm-up schedule (LeRobot's pi0 preset shape, SPEC §8)."""
+"""AdamW and the cosine-with-warm-up schedule (LeRobot's pi0 preset shape, docs/benchmark.md)."""
 
 from __future__ import annotations
 

@@ -7,11 +7,11 @@
 **Where the per-sample loss differs from LeRobot's.** ``PI0Policy.forward(reduction="none")``
 and ``PI05Policy``'s average over all H chunk steps, padded ones included (LeRobot pads a chunk
 that runs past the episode end by repeating the last action, so those steps train the policy to
-stand still at the end); arfm drops steps where ``action_is_pad`` is True (SPEC §1), as
+stand still at the end); arfm drops steps where ``action_is_pad`` is True (docs/algorithm.md), as
 SmolVLA already does. With no padded step the two are equal (tested). Noise and flow time are
 drawn by arfm's loop (so N processes see exactly the draws of one) instead of inside
 ``forward``; both follow LeRobot's convention (x_t = t noise + (1 - t) actions, t ~
-Beta(1.5, 1) * 0.999 + 0.001), which is arfm's (SPEC §1).
+Beta(1.5, 1) * 0.999 + 0.001), which is arfm's (docs/algorithm.md).
 
 Building and loading: :mod:`arfm.policies.lerobot.factory`.
 """
@@ -132,7 +132,7 @@ class LeRobotFlowPolicy(nn.Module):
         return self.per_sample_loss(batch, noise=noise, time=time)
 
     def per_sample_loss(self, batch: dict, noise=None, time=None) -> torch.Tensor:
-        """Flow-matching loss per sample [B] (SPEC §1): mean over valid chunk steps and real
+        """Flow-matching loss per sample [B] (docs/algorithm.md): mean over valid chunk steps and real
         action dims. ``noise`` is [B, H, D_max] (the policy's padded action width)."""
         c = self.config
         proc = self._lerobot_batch(batch, with_action=True)

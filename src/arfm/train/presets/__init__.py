@@ -1,7 +1,7 @@
 """Named presets for whole training runs, one small file each (openpi's _CONFIGS, DESIGN.md).
 
 Each preset documents its values; a preset for training the small built-in policy from scratch
-uses a larger learning rate than the paper's fine-tuning values (SPEC §8 allows it).
+uses a larger learning rate than the paper's fine-tuning values (every preset documents its own: docs/benchmark.md).
 """
 
 from __future__ import annotations

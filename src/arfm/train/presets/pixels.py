@@ -1,6 +1,6 @@
 """pixels: two 64-px cameras + proprio, from scratch on a CPU (slower than demo: about an hour).
 
-Same schedule style as demo; image augmentation of SPEC §8 on.
+Same schedule style as demo; the paper's image augmentation (docs/benchmark.md) on.
 """
 
 from arfm.policies.pi0_mini import Pi0MiniConfig

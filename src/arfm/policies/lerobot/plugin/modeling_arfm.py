@@ -70,7 +70,7 @@ class _ArfmForward:
         return self._arfm_objective, self._arfm_labels
 
     def per_sample_loss(self, batch: dict) -> torch.Tensor:
-        """Masked per-sample flow-matching loss [B] (padded chunk steps dropped, SPEC §1)."""
+        """Masked per-sample flow-matching loss [B] (padded chunk steps dropped, docs/algorithm.md)."""
         c = self.config
         actions = batch["action"]
         b, device = actions.shape[0], actions.device
