@@ -1,5 +1,6 @@
 # The two commands of the quick start: `make demo` and `make test`. Each creates .venv with
-# Python 3.12 when it is missing or older than pyproject.toml, installs arfm into it, and runs.
+# Python 3.12 when it is missing or older than pyproject.toml / requirements.lock, installs arfm
+# into it with every dependency at the version of requirements.lock, and runs.
 
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -14,9 +15,9 @@ PYTHON312 ?= $(shell \
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint env clean
+.PHONY: demo test lint env lock clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements.lock
 	@if [ -z "$(PYTHON312)" ]; then \
 		echo "error: arfm needs Python 3.12 (lerobot 0.6 requires it) and none was found." >&2; \
 		echo "Install it (e.g. 'pyenv install 3.12' or your distribution's python3.12) or run" >&2; \
@@ -28,20 +29,24 @@ $(STAMP): pyproject.toml
 		"$(PYTHON312)" -m venv $(VENV); \
 	fi
 	$(BIN)/python -m pip install -qq --upgrade pip
-	$(BIN)/python -m pip install -qq -e ".[dev]"
+	$(BIN)/python -m pip install -qq -c requirements.lock -e ".[dev]"
 	@touch $(STAMP)
 
 env: $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks tools
+	$(BIN)/ruff format --check src tests benchmarks tools
 
 test: lint
 	$(BIN)/python -m pytest
 
 demo: $(STAMP)
 	$(BIN)/arfm demo
+
+# Re-resolve pyproject.toml's dependencies to their newest allowed versions and pin them all.
+lock: $(STAMP)
+	$(BIN)/python tools/lock_requirements.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
