@@ -47,7 +47,7 @@ def fixed_alpha_weights(
 ) -> torch.Tensor:
     """w_i = softmax_i(alpha R_i) with a fixed alpha; RWR with temperature beta is alpha = 1/beta."""
     check_batch(check_finite=check_finite, advantages=advantages)
-    alpha = torch.as_tensor(alpha)
+    alpha = torch.as_tensor(alpha, dtype=compute_dtype(advantages))  # not float32 for float64 R
     if alpha.dim() != 0:
         raise ValueError(f"alpha must be a scalar, got shape {tuple(alpha.shape)}")
     if not torch.compiler.is_compiling() and not bool(alpha >= 0):
