@@ -5,14 +5,15 @@ import os
 
 import pytest
 
-from arfm.bench.demo import DemoConfig, run_demo
+from arfm.bench.demo import run_demo
 from arfm.bench.protocols import BenchConfig, plan, run_bench
+from arfm.bench.stages import PipelineConfig
 
 pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
 
 def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path):
-    cfg = DemoConfig(
+    cfg = PipelineConfig(
         out=str(tmp_path / "demo"), suite="tiny", tasks=(), episodes_per_task=3, image_size=32,
         preset="tiny", steps=4, noise=(0.0, 0.2), eval_episodes_per_task=2, progress=False,
     )  # fmt: skip

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from arfm.cli import main
+from arfm.data.episodes import COLLECTION_FILE
 from arfm.envs.collect import (
-    COLLECTION_META,
     CollectConfig,
     EpisodePlayer,
     collect,
@@ -117,7 +117,7 @@ def test_round_trip_with_action_chunks_equals_the_simulation(collected, replayed
 @pytest.mark.slow
 def test_profiles_mix_within_each_task_and_failures_are_kept(collected, replayed):
     _, out = collected
-    meta = json.loads((out / COLLECTION_META).read_text())
+    meta = json.loads((out / COLLECTION_FILE).read_text())
     by_task = {}
     for ep in meta["episodes"]:
         by_task.setdefault(ep["task"], []).append(ep)
@@ -134,7 +134,7 @@ def test_profiles_mix_within_each_task_and_failures_are_kept(collected, replayed
 @pytest.mark.slow
 def test_collection_metadata(collected):
     _, out = collected
-    meta = json.loads((out / COLLECTION_META).read_text())
+    meta = json.loads((out / COLLECTION_FILE).read_text())
     assert meta["suite"] == "tiny" and meta["fps"] == 80 and meta["image_size"] == 32
     assert meta["tasks"] == [
         {"task_index": 0, "name": "reach-v3", "instruction": INSTRUCTIONS["reach-v3"]},
@@ -182,7 +182,7 @@ def test_a_non_empty_destination_is_refused_unless_overwrite(tmp_path):
     assert (out / "keep.txt").read_text() == "mine"
     assert main(["collect", "--suite", "tiny", "--out", str(out), "--episodes_per_task", "1"]) == 2
     collect(_small(out, overwrite=True))
-    assert not (out / "keep.txt").exists() and (out / COLLECTION_META).is_file()
+    assert not (out / "keep.txt").exists() and (out / COLLECTION_FILE).is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # nothing left beside it
 
 
@@ -235,7 +235,7 @@ def test_a_state_only_dataset_has_no_cameras(tmp_path):
     assert CORNER_KEY not in features and GRIPPER_KEY not in features
     item = _open(out)[3]
     assert item[ENV_STATE_KEY].shape == (39,) and CORNER_KEY not in item
-    assert json.loads((out / COLLECTION_META).read_text())["cameras"] == {}
+    assert json.loads((out / COLLECTION_FILE).read_text())["cameras"] == {}
     with pytest.raises(ValueError, match="cannot go with images=False"):
         _small(tmp_path / "x", images=False, video=True)
 

@@ -26,7 +26,6 @@ from arfm.io import atomic_write_json, check_writable
 from arfm.locks import OutputLock
 
 #: The demo's settings are the pipeline's defaults.
-DemoConfig = PipelineConfig
 
 METHOD_NOTES = {
     "fm": "plain flow matching (pi0): uniform weights",
@@ -41,7 +40,9 @@ METHOD_NOTES = {
 }
 
 
-def write_report(cfg: DemoConfig, root: Path, evals: dict, labels: dict, seconds: float) -> Path:
+def write_report(
+    cfg: PipelineConfig, root: Path, evals: dict, labels: dict, seconds: float
+) -> Path:
     cells = {m: {s: pool([r]) for s, r in by_noise.items()} for m, by_noise in evals.items()}
     noises = [f"{s:g}" for s in cfg.noise]
     plot_sr_vs_noise(root / "sr_vs_noise.png", cells, "pi0_mini on Meta-World (state mode)")
@@ -126,7 +127,7 @@ def _reinbot_lines(rows: list[dict]) -> list[str]:
     ]
 
 
-def run_demo(cfg: DemoConfig) -> Path:
+def run_demo(cfg: PipelineConfig) -> Path:
     root = Path(cfg.out)
     check_pipeline(cfg, root)  # every option, before anything is written
     check_writable(root, "the demo's outputs")
@@ -134,7 +135,7 @@ def run_demo(cfg: DemoConfig) -> Path:
         return _run_demo(cfg, root)
 
 
-def _run_demo(cfg: DemoConfig, root: Path) -> Path:
+def _run_demo(cfg: PipelineConfig, root: Path) -> Path:
     started = time.perf_counter()
     atomic_write_json(root / "demo_config.json", cfg_io.to_dict(cfg))
     data = root / "data"
@@ -151,14 +152,14 @@ def _run_demo(cfg: DemoConfig, root: Path) -> Path:
 
 
 def add_arguments(parser) -> None:
-    cfg_io.add_arguments(parser, DemoConfig, DemoConfig())
+    cfg_io.add_arguments(parser, PipelineConfig, PipelineConfig())
 
 
 def run(args) -> int:
     import sys
 
     try:
-        cfg = cfg_io.apply_arguments(DemoConfig(), args)
+        cfg = cfg_io.apply_arguments(PipelineConfig(), args)
         report = run_demo(cfg)
     except (ValueError, FileNotFoundError, RuntimeError) as err:
         print(f"arfm demo: error: {err}", file=sys.stderr)

@@ -33,6 +33,8 @@ from arfm.bench.report import (
     pool_seeds,
 )
 from arfm.core.alpha import AlphaSolverConfig
+from arfm.data.episodes import COLLECTION_FILE
+from arfm.data.labels import LABELS_FILE
 from arfm.io import atomic_write_json, check_writable
 from arfm.locks import OutputLock
 
@@ -155,10 +157,8 @@ def plan(cfg: BenchConfig) -> list[dict]:
     items = []
     for suite in BENCH_PRESETS[cfg.preset].suites:
         data = root / "data" / suite
-        items.append(
-            {"what": f"collect {suite}", "done": (data / "meta" / "arfm_collection.json").is_file()}
-        )
-        items.append({"what": f"label {suite}", "done": (data / "arfm_labels.parquet").is_file()})
+        items.append({"what": f"collect {suite}", "done": (data / COLLECTION_FILE).is_file()})
+        items.append({"what": f"label {suite}", "done": (data / LABELS_FILE).is_file()})
         for method in cfg.methods:
             for seed in cfg.seeds:
                 run = run_dir(root, suite, method, seed)

@@ -74,9 +74,10 @@ def say(msg: str) -> None:
 
 
 def stage_collect(cfg: PipelineConfig, data: Path) -> None:
-    from arfm.envs.collect import COLLECTION_META, collect
+    from arfm.data.episodes import COLLECTION_FILE
+    from arfm.envs.collect import collect
 
-    if (data / COLLECTION_META).is_file():
+    if (data / COLLECTION_FILE).is_file():
         say(f"dataset: reusing {data}")
         return
     say(

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from arfm.core.returns import episode_starts
 from arfm.data.episodes import (
     DatasetError,
     DatasetMeta,
@@ -58,7 +59,8 @@ def episode_profiles(meta: DatasetMeta) -> tuple[dict[int, str], set[str]]:
     Raises :class:`DatasetError` when the dataset records no profile for some episode: a
     selection by profile is an oracle that only a generated benchmark can offer.
     """
-    from arfm.rewards.profiles import COLLECTION_FILE, load_collection
+    from arfm.data.episodes import COLLECTION_FILE
+    from arfm.rewards.profiles import load_collection
 
     collection = load_collection(meta.root)
     names = {}
@@ -192,9 +194,7 @@ class FrameStore:
             ]
             self.data[k] = torch.from_numpy(np.concatenate(frames))  # uint8 [N, S, S, 3]
         # Last position of each frame's episode (frames are contiguous per episode).
-        n = len(self.index)
-        starts = torch.ones(n, dtype=torch.bool)
-        starts[1:] = self.episode_index[1:] != self.episode_index[:-1]
+        starts = episode_starts(self.episode_index)
         ends = torch.nonzero(torch.cat([starts[1:], torch.tensor([True])])).flatten()
         self.episode_end = ends[torch.cumsum(starts.long(), 0) - 1]
         self.camera_keys = tuple(cams)

@@ -33,6 +33,10 @@ CODEBASE_VERSION = "v3.0"
 VIDEO_TOLERANCE_S = 1e-4
 
 
+COLLECTION_FILE = "meta/arfm_collection.json"
+"""What `arfm collect` records about a dataset it made (profiles, seeds, outcomes), in its root."""
+
+
 class DatasetError(ValueError):
     """A dataset that cannot be read as asked: the message names the episode and the key."""
 

@@ -12,6 +12,7 @@ import json
 import sys
 
 from arfm.config import field_docs
+from arfm.data.episodes import COLLECTION_FILE
 from arfm.envs.collect import CollectConfig
 from arfm.envs.profiles import PROFILE_INDEX
 from arfm.envs.suites import SUITES
@@ -100,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileExistsError, OutputBusyError) as err:
         print(f"arfm collect: error: {err}", file=sys.stderr)
         return 2
-    meta = json.loads((out / "meta" / "arfm_collection.json").read_text())
+    meta = json.loads((out / COLLECTION_FILE).read_text())
     _print_summary(meta)
     print(f"wrote {out}")
     return 0

@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from arfm.data.episodes import COLLECTION_FILE
 from arfm.envs.observation import (
     ACTION_DIM,
     ACTION_NAMES,
@@ -86,7 +87,6 @@ REWARD_KEY = "next.reward"
 DONE_KEY = "next.done"
 SUCCESS_KEY = "next.success"
 PROFILE_KEY = "corruption_profile"
-COLLECTION_META = "meta/arfm_collection.json"
 FORMAT_VERSION = 1
 
 
@@ -420,7 +420,7 @@ def _collect(config: CollectConfig, out: Path) -> Path:
         _remove_empty_tree(tmp / "images")
         elapsed = time.perf_counter() - started
         meta = collection_metadata(config, tasks, fps, episodes, elapsed)
-        (tmp / COLLECTION_META).write_text(json.dumps(meta, indent=2) + "\n")
+        (tmp / COLLECTION_FILE).write_text(json.dumps(meta, indent=2) + "\n")
         _swap_into_place(tmp, out)
     except BaseException:
         if pool is not None:

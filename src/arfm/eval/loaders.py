@@ -68,10 +68,10 @@ def training_suite(train_config) -> tuple[str | None, tuple[str, ...] | None]:
     ``meta/arfm_collection.json``; (None, None) when the dataset is gone or not collected here."""
     import json
 
-    from arfm.envs.collect import COLLECTION_META
+    from arfm.data.episodes import COLLECTION_FILE
     from arfm.envs.suites import task_from_instruction
 
-    path = Path(train_config.data.dataset) / COLLECTION_META
+    path = Path(train_config.data.dataset) / COLLECTION_FILE
     if not path.is_file():
         return None, None
     record = json.loads(path.read_text())

@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 
 from arfm import __version__
 from arfm.config import to_dict
-from arfm.core.returns import leave_one_out_advantage, return_to_go
+from arfm.core.returns import episode_starts, leave_one_out_advantage, return_to_go
 from arfm.data.episodes import DatasetError, DatasetMeta, open_dataset
 from arfm.data.labels import LABELS_FILE, dataset_fingerprint, write_labels, write_summary
 from arfm.io import check_writable
@@ -195,7 +195,7 @@ def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None) -> LabelResult:
     index = np.concatenate([e.index for e in episodes])
     episode_index = np.concatenate([np.full(len(e.index), e.episode_index) for e in episodes])
     task_index = np.concatenate([e.task_index for e in episodes])
-    first = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
+    first = episode_starts(torch.from_numpy(episode_index)).nonzero().flatten().numpy()
     groups = group_index(cfg.group, episode_index, task_index, suites)
     values = {c: np.concatenate([e.components[c] for e in episodes]) for c in used}
     components, preset_summary = _finish_components(cfg, values, episodes, first, groups)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-COLLECTION_FILE = "meta/arfm_collection.json"
+from arfm.data.episodes import COLLECTION_FILE
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 
@@ -33,8 +33,6 @@ _MODULES = {
     "pi0": ("lerobot.policies.pi0", "PI0Policy", "PI0Config", "make_pi0_pre_post_processors"),
     "pi05": ("lerobot.policies.pi05", "PI05Policy", "PI05Config", "make_pi05_pre_post_processors"),
 }
-#: The hub tokenizer LeRobot's pi0/pi05 processors name (gated; not reachable offline).
-HUB_TOKENIZER = "google/paligemma-3b-pt-224"
 
 
 @dataclass(frozen=True)
@@ -130,10 +128,6 @@ def tiny_backbone(kind: str, sizes: TinySizes) -> Iterator[None]:
         modeling.PaliGemmaWithExpertModel, modeling.get_gemma_config, modeling.CONFIG_MAPPING = (
             saved
         )
-
-
-def tiny_sizes_record(sizes: TinySizes) -> dict:
-    return asdict(sizes)
 
 
 def local_tokenizer():
