@@ -7,7 +7,8 @@ import pytest
 
 from arfm.data.chunks import FrameStore, Selection, episode_profiles
 from arfm.data.episodes import open_dataset
-from arfm.train.config import ORACLE_PROFILES, TrainConfig
+from arfm.objectives.registry import ORACLE_PROFILES
+from arfm.train.config import TrainConfig
 from tests.data.builders import PROFILES, metaworld_like
 
 KEYS = ["observation.state"]

@@ -24,20 +24,9 @@ from arfm.bench.stages import (
 )
 from arfm.io import atomic_write_json, check_writable
 from arfm.locks import OutputLock
+from arfm.objectives.registry import METHODS
 
 #: The demo's settings are the pipeline's defaults.
-
-METHOD_NOTES = {
-    "fm": "plain flow matching (pi0): uniform weights",
-    "fm_oracle": "an oracle reference, not a method: fm on the clean and pauses demonstrations "
-    "only, selected by the corruption profiles the collector recorded (which no real dataset "
-    "records); the room between fm and it is what a quality signal can win",
-    "rwr": "reward-weighted regression: softmax(R*/beta), beta = 1",
-    "arfm": "ARFM: softmax(alpha* R*), alpha* from Algorithm 1 every step",
-    "reinbot": "ReinboT on the flow model: return-to-go tokens with an expectile head "
-    "(m = 0.9); the actions are trained conditioned on the labelled return and prompted with "
-    "the predicted one at inference; uniform weights",
-}
 
 
 def write_report(
@@ -63,7 +52,7 @@ def write_report(
         "Success rate in percent, 95% Wilson interval in brackets.\n",
         grid_table(cells, noises, column_label=noise_label, average="mean over σ"),
         "",
-        "Methods: " + "; ".join(f"**{m}** — {METHOD_NOTES[m]}" for m in evals) + ".\n",
+        "Methods: " + "; ".join(f"**{m}** — {METHODS[m].summary}" for m in evals) + ".\n",
         f"ARFM used λ = {lam_text(cfg)}. λ has units (loss² per unit of advantage); with the paper's "
         "5e-4 and these per-sample losses alpha* would sit at its floor and ARFM would be plain "
         "flow matching (docs/algorithm.md). Mean alpha* over training: "

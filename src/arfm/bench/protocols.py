@@ -37,6 +37,7 @@ from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
 from arfm.io import atomic_write_json, check_writable
 from arfm.locks import OutputLock
+from arfm.objectives.registry import METHOD_NAMES
 
 PROTOCOLS = ("multitask", "perturbation")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
@@ -98,7 +99,7 @@ class BenchConfig:
     preset: str
     seeds: tuple[int, ...]
     out: str
-    methods: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
+    methods: tuple[str, ...] = METHOD_NAMES
     workers: int = 2
     progress: bool = True
     lam: float | str | None = None
@@ -115,13 +116,11 @@ class BenchConfig:
             )
         if not self.seeds:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
-        from arfm.train.config import METHODS
-
-        unknown = [m for m in self.methods if m not in METHODS]
+        unknown = [m for m in self.methods if m not in METHOD_NAMES]
         if unknown or not self.methods:
             raise ValueError(
                 f"--methods: {', '.join(unknown) or 'none given'}; the methods are "
-                f"{', '.join(METHODS)}"
+                f"{', '.join(METHOD_NAMES)}"
             )
 
     @property
@@ -402,7 +401,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
     parser.add_argument(
         "--methods",
-        default="fm,fm_oracle,rwr,arfm,reinbot",
+        default=",".join(METHOD_NAMES),
         help="methods, comma-separated (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations)",
     )
     parser.add_argument("--out", default="runs/bench", help="output folder (resumable)")

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 from arfm.io import atomic_write_json
+from arfm.objectives.registry import METHOD_NAMES
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class PipelineConfig:
     """Training preset (state mode; bench: flat learning rate and a warmed-up EMA, the settings of the bench and its learning curve)."""
     steps: int = 1000
     """Training steps per method."""
-    methods: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
+    methods: tuple[str, ...] = METHOD_NAMES
     """Methods to train and compare (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations)."""
     lam: float | Literal["auto"] = 10.0
     """ARFM's lambda (units: loss^2 per advantage), or auto (calibrated over the run to target_ess, docs/algorithm.md); 10: the bench's calibration from training diagnostics, (4e^2 - 2e) sigma_L^2 / sigma_R with sigma_L^2 = 0.42 measured on goal data, so that alpha* is on average RWR's fixed 1 (results/bench/lambda_calibration.json); the paper's 5e-4 would pin it at alpha_min."""
@@ -57,11 +58,11 @@ class PipelineConfig:
     """Show progress bars."""
 
     def __post_init__(self) -> None:
-        from arfm.train.config import METHODS
-
-        unknown = [m for m in self.methods if m not in METHODS]
+        unknown = [m for m in self.methods if m not in METHOD_NAMES]
         if unknown or not self.methods:
-            raise ValueError(f"methods must be a non-empty subset of {METHODS}, got {self.methods}")
+            raise ValueError(
+                f"methods must be a non-empty subset of {METHOD_NAMES}, got {self.methods}"
+            )
         if any(not 0 <= s <= 1 for s in self.noise) or not self.noise:
             raise ValueError(f"noise must be sigmas in [0, 1], got {self.noise}")
         for name in ("episodes_per_task", "steps", "eval_episodes_per_task", "workers"):

@@ -11,22 +11,14 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from arfm.core.alpha import AlphaSolverConfig
-from arfm.objectives import (
-    AdaptiveReinforcedFlowMatching,
-    FlowMatching,
-    Objective,
-    ReinboTFlowMatching,
-    RewardWeightedRegression,
-)
+from arfm.objectives import Objective
+from arfm.objectives.registry import METHOD_NAMES, get_method
 from arfm.policies.lerobot.config import LeRobotConfig
 from arfm.policies.pi0_mini import Pi0MiniConfig
 from arfm.policies.reinbot import ReinboTConfig
 
-Method = Literal["fm", "fm_oracle", "rwr", "arfm", "reinbot"]
-METHODS: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
-ORACLE_PROFILES: tuple[str, ...] = ("clean", "pauses")
-"""The demonstrations fm_oracle keeps: the corruption profiles whose experts move as the clean
-expert does (pauses only wait), known from the collection record (an oracle no real user has)."""
+Method = Literal[METHOD_NAMES]  # the registry's names (arfm.objectives.registry)
+METHODS: tuple[str, ...] = METHOD_NAMES
 
 
 @dataclass(frozen=True)
@@ -130,15 +122,7 @@ class ObjectiveConfig:
             raise ValueError(f"objective.method must be one of {METHODS}, got {self.method!r}")
 
     def build(self) -> Objective:
-        if self.method == "fm":
-            return FlowMatching()
-        if self.method == "fm_oracle":
-            return FlowMatching(name="fm_oracle")
-        if self.method == "rwr":
-            return RewardWeightedRegression(beta=self.rwr_beta)
-        if self.method == "reinbot":
-            return ReinboTFlowMatching()
-        return AdaptiveReinforcedFlowMatching(self.solver, self.paper_exp_energy)
+        return get_method(self.method).build(self)
 
 
 @dataclass(frozen=True)
@@ -191,29 +175,29 @@ class TrainConfig:
     """Length, seed, outputs."""
 
     def __post_init__(self) -> None:
-        if self.objective.method == "fm_oracle" and self.data.profiles not in (
-            (),
-            ORACLE_PROFILES,
-        ):
+        spec = get_method(self.objective.method)
+        if spec.profiles and self.data.profiles not in ((), spec.profiles):
             raise ValueError(
-                f"--method fm_oracle trains on the profiles {','.join(ORACLE_PROFILES)}; "
+                f"--method {spec.name} trains on the profiles {','.join(spec.profiles)}; "
                 f"--data.profiles {','.join(self.data.profiles)} contradicts it (use --method fm "
                 "with --data.profiles for another selection)"
             )
-        if self.lerobot.kind and self.objective.method == "reinbot":
+        if self.lerobot.kind and not spec.lerobot:
+            from arfm.objectives.registry import LEROBOT_METHODS
+
             raise ValueError(
-                "--method reinbot is the ReinboT variant of pi0_mini; with --policy lerobot:* "
-                "use fm, rwr or arfm"
+                f"--method {spec.name} trains pi0_mini's {spec.policy} variant; with --policy "
+                f"lerobot:* use {', '.join(LEROBOT_METHODS)}"
             )
 
     @property
     def profiles(self) -> tuple[str, ...]:
         """The corruption profiles the run trains on (() = all episodes)."""
-        return ORACLE_PROFILES if self.objective.method == "fm_oracle" else self.data.profiles
+        return get_method(self.objective.method).profiles or self.data.profiles
 
     @property
     def policy_name(self) -> str:
         """pi0_mini, reinbot (its variant) or lerobot:<kind>."""
         if self.lerobot.kind:
             return f"lerobot:{self.lerobot.kind}"
-        return "reinbot" if self.objective.method == "reinbot" else "pi0_mini"
+        return get_method(self.objective.method).policy

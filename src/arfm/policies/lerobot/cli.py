@@ -6,6 +6,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from arfm.core.alpha import AlphaSolverConfig
+from arfm.objectives.registry import PLUGIN_METHODS
+
+SOLVER = AlphaSolverConfig()  # the defaults, written once there
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
@@ -13,14 +18,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "dst", help="new folder: SRC's files linked, config.json naming arfm_<type>"
     )
-    parser.add_argument("--method", default="arfm", choices=("fm", "rwr", "arfm"))
+    parser.add_argument("--method", default="arfm", choices=PLUGIN_METHODS)
     parser.add_argument("--labels", default=None, help="dataset root with arfm_labels.parquet")
     parser.add_argument(
-        "--lam", type=lam_value, default=5e-4,
+        "--lam", type=lam_value, default=SOLVER.lam,
         help="lambda of Algorithm 1, or auto (calibrated to --target_ess over the run)",
     )  # fmt: skip
     parser.add_argument(
-        "--target_ess", type=float, default=0.8,
+        "--target_ess", type=float, default=SOLVER.target_ess,
         help="--lam auto: the ESS fraction of softmax(alpha R) an average batch gets",
     )  # fmt: skip
 

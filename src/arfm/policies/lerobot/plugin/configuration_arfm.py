@@ -15,7 +15,11 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
+from arfm.core.alpha import AlphaSolverConfig
+from arfm.objectives.registry import PLUGIN_METHODS
+
 PREFIX = "arfm_"
+_SOLVER = AlphaSolverConfig()  # the solver's defaults, written once there
 
 
 @dataclass
@@ -24,13 +28,13 @@ class _ArfmFields:
     """fm (uniform), rwr (softmax(R / beta)) or arfm (softmax(alpha* R), alpha* per batch)."""
     arfm_labels: str | None = None
     """Dataset root holding arfm_labels.parquet (`arfm label --dataset ROOT`); rwr/arfm need it."""
-    arfm_lam: float | Literal["auto"] = 5e-4
+    arfm_lam: float | Literal["auto"] = _SOLVER.lam
     """lambda of Algorithm 1, or auto: calibrated over the run to the ESS fraction arfm_target_ess (docs/algorithm.md)."""
-    arfm_target_ess: float = 0.8
+    arfm_target_ess: float = _SOLVER.target_ess
     """arfm_lam=auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
-    arfm_alpha_min: float = 0.01
+    arfm_alpha_min: float = _SOLVER.alpha_min
     """Lower end of alpha's search interval."""
-    arfm_alpha_max: float = 5.0
+    arfm_alpha_max: float = _SOLVER.alpha_max
     """Upper end of alpha's search interval."""
     arfm_rwr_beta: float = 1.0
     """RWR temperature (rwr)."""
@@ -48,9 +52,10 @@ class _ArfmFields:
 
     def _check_arfm(self) -> None:
         self.arfm_solver()
-        if self.arfm_method not in ("fm", "rwr", "arfm"):
+        if self.arfm_method not in PLUGIN_METHODS:
             raise ValueError(
-                f"policy.arfm_method must be fm, rwr or arfm, got {self.arfm_method!r}"
+                f"policy.arfm_method must be one of {', '.join(PLUGIN_METHODS)}, got "
+                f"{self.arfm_method!r}"
             )
         if self.arfm_method != "fm" and not self.arfm_labels:
             raise ValueError(

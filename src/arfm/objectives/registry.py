@@ -1,0 +1,88 @@
+"""Every training method, defined once: what it is called, what it builds, where it is available.
+
+    spec = METHODS["arfm"]
+    objective = spec.build(objective_config)      # the weights of the per-sample flow losses
+
+``arfm train``, ``arfm demo``, ``arfm bench``, ``arfm lerobot-plugin`` and the ``lerobot-train``
+plugin read their method lists, defaults and descriptions from here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from arfm.objectives.arfm import AdaptiveReinforcedFlowMatching
+from arfm.objectives.base import Objective
+from arfm.objectives.fm import FlowMatching
+from arfm.objectives.reinbot import ReinboTFlowMatching
+from arfm.objectives.rwr import RewardWeightedRegression
+
+ORACLE_PROFILES: tuple[str, ...] = ("clean", "pauses")
+"""The demonstrations fm_oracle keeps: the corruption profiles whose experts move as the clean
+expert does (pauses only wait), known from the collection record (an oracle no real user has)."""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    name: str
+    summary: str
+    """One line for help texts and reports."""
+    build: Callable[[Any], Objective]
+    """ObjectiveConfig -> the objective."""
+    profiles: tuple[str, ...] = ()
+    """Train on these recorded corruption profiles only (fm_oracle)."""
+    policy: str = "pi0_mini"
+    """The built-in policy it trains: pi0_mini, or reinbot (pi0_mini's ReinboT variant)."""
+    lerobot: bool = True
+    """Available with LeRobot's policies (arfm train --policy lerobot:..., the lerobot-train
+    plugin)."""
+    plugin: bool = True
+    """Available inside lerobot-train (which reads LeRobot's data loader: no profile selection)."""
+
+
+METHODS: dict[str, MethodSpec] = {
+    spec.name: spec
+    for spec in (
+        MethodSpec("fm", "plain flow matching (pi0): uniform weights", lambda c: FlowMatching()),
+        MethodSpec(
+            "fm_oracle",
+            "an oracle reference, not a method: fm on the clean and pauses demonstrations only, "
+            "selected by the corruption profiles the collector recorded (which no real dataset "
+            "records); the room between fm and it is what a quality signal can win",
+            lambda c: FlowMatching(name="fm_oracle"),
+            profiles=ORACLE_PROFILES,
+            plugin=False,
+        ),
+        MethodSpec(
+            "rwr",
+            "reward-weighted regression: softmax(R*/beta) with a fixed temperature beta",
+            lambda c: RewardWeightedRegression(beta=c.rwr_beta),
+        ),
+        MethodSpec(
+            "arfm",
+            "ARFM: softmax(alpha* R*), alpha* from Algorithm 1 every step",
+            lambda c: AdaptiveReinforcedFlowMatching(c.solver, c.paper_exp_energy),
+        ),
+        MethodSpec(
+            "reinbot",
+            "ReinboT on the flow model: return-to-go tokens with an expectile head (m = 0.9); "
+            "the actions are trained conditioned on the labelled return and prompted with the "
+            "predicted one at inference; uniform weights",
+            lambda c: ReinboTFlowMatching(),
+            policy="reinbot",
+            lerobot=False,
+            plugin=False,
+        ),
+    )
+}
+METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
+PLUGIN_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.plugin)
+LEROBOT_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.lerobot)
+
+
+def get_method(name: str) -> MethodSpec:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; the methods are {', '.join(METHODS)}")
+    return METHODS[name]

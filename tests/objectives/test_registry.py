@@ -1,0 +1,59 @@
+"""Each method is defined once (arfm.objectives.registry) and every entry point reads it."""
+
+import argparse
+import typing
+
+import pytest
+
+from arfm.objectives.registry import (
+    LEROBOT_METHODS,
+    METHOD_NAMES,
+    METHODS,
+    PLUGIN_METHODS,
+    get_method,
+)
+
+
+def test_every_entry_point_offers_the_registry_s_methods():
+    from arfm.bench.protocols import BenchConfig, add_arguments
+    from arfm.bench.stages import PipelineConfig
+    from arfm.policies.lerobot import cli as plugin_cli
+    from arfm.train.config import Method, ObjectiveConfig
+
+    assert typing.get_args(Method) == METHOD_NAMES
+    assert (
+        PipelineConfig().methods
+        == BenchConfig("multitask", "ci", (0,), "o").methods
+        == METHOD_NAMES
+    )
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args(["--protocol", "multitask"]).methods == ",".join(METHOD_NAMES)
+    parser = argparse.ArgumentParser()
+    plugin_cli.add_arguments(parser)
+    choices = next(a.choices for a in parser._actions if a.dest == "method")
+    assert tuple(choices) == PLUGIN_METHODS == ("fm", "rwr", "arfm")
+    for name in METHOD_NAMES:
+        assert ObjectiveConfig(method=name).build().name == name
+
+
+def test_the_specs_say_where_a_method_runs():
+    assert get_method("fm_oracle").profiles == ("clean", "pauses")
+    assert get_method("reinbot").policy == "reinbot" and "reinbot" not in LEROBOT_METHODS
+    assert "fm_oracle" in LEROBOT_METHODS and "fm_oracle" not in PLUGIN_METHODS
+    assert all(spec.summary for spec in METHODS.values())
+    with pytest.raises(ValueError, match="unknown method 'ppo'; the methods are fm, fm_oracle"):
+        get_method("ppo")
+
+
+def test_solver_defaults_are_written_once():
+    from arfm.core.alpha import AlphaSolverConfig
+    from arfm.policies.lerobot.plugin.configuration_arfm import _ArfmFields
+
+    solver, fields = AlphaSolverConfig(), _ArfmFields()
+    assert (
+        fields.arfm_lam,
+        fields.arfm_alpha_min,
+        fields.arfm_alpha_max,
+        fields.arfm_target_ess,
+    ) == (solver.lam, solver.alpha_min, solver.alpha_max, solver.target_ess)
