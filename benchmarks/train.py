@@ -81,8 +81,7 @@ def main() -> None:
     def step(run) -> None:
         model, objective, opt = run
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16):
-            returned = model(batch, noise=noise, time=t)
-        per_sample, extras = returned if isinstance(returned, tuple) else (returned, {})
+            per_sample, extras = model(batch, noise=noise, time=t)
         w, _ = objective.weights(per_sample.detach(), advantages)
         loss = weighted_loss(per_sample, w)
         if "aux_loss" in extras:

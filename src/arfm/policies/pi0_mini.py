@@ -41,7 +41,7 @@ from arfm.core.flow import (
 from arfm.core.reduce import per_sample_mse
 from arfm.policies import tokenizer
 from arfm.policies.normalize import Normalizer
-from arfm.policies.protocol import camera_images
+from arfm.policies.protocol import FlowLoss, camera_images
 
 ObsMode = Literal["pixels", "state"]
 
@@ -353,9 +353,9 @@ class Pi0Mini(nn.Module):
         return xp, self.action_out(self.final_norm(xs))
 
     # ----------------------------------------------------------------------------- protocol
-    def forward(self, batch: dict, noise=None, time=None) -> torch.Tensor:
+    def forward(self, batch: dict, noise=None, time=None) -> FlowLoss:
         """The per-sample loss, through ``forward`` so that DDP's gradient hooks see it."""
-        return self.per_sample_loss(batch, noise=noise, time=time)
+        return FlowLoss(self.per_sample_loss(batch, noise=noise, time=time), {})
 
     def per_sample_loss(self, batch: dict, noise=None, time=None) -> torch.Tensor:
         """Flow-matching loss per sample [B] (docs/algorithm.md), padded chunk steps masked."""

@@ -7,14 +7,17 @@ strings), and for training ``action`` [B, H, D_a] in the dataset's units with Le
 inside, so callers pass raw values and get raw actions back.
 
 Training calls ``policy(batch, noise=, time=)`` (``forward``, so that DDP's hooks see it). It
-returns either
+returns a :class:`FlowLoss`: ``per_sample`` [B], the flow-matching loss of each sample, which the
+objective weights, and ``extras: dict[str, Tensor]`` (empty for pi0_mini and the LeRobot
+adapters; ReinboT's return regression): ``extras["aux_loss"]``, when present, is a scalar
+already multiplied by its config weight and added to the weighted loss as it is (a mean over the
+local batch is right under data parallelism, whose gradient averaging makes it the global mean);
+every other entry is a 0-dim diagnostic. All of them, ``aux_loss`` included, are logged as
+``train/<key>``.
 
-- the per-sample flow-matching loss [B] (pi0_mini), which the objective weights, or
-- a tuple ``(per_sample [B], extras)`` with ``extras: dict[str, Tensor]`` (ReinboT):
-  ``extras["aux_loss"]``, when present, is a scalar already multiplied by its config weight and
-  added to the weighted loss as it is (a mean over the local batch is right under data
-  parallelism, whose gradient averaging makes it the global mean); every other entry is a 0-dim
-  diagnostic. All of them, ``aux_loss`` included, are logged as ``train/<key>``.
+What the loop and the runner read of a policy is its ``config``, a :class:`PolicySpec`
+(pi0_mini's and ReinboT's :class:`arfm.policies.pi0_mini.Pi0MiniConfig`, the LeRobot adapters'
+:class:`arfm.policies.lerobot.adapter.PolicyView`).
 
 A policy that trains on per-frame labels of ``arfm label`` (:mod:`arfm.data.labels`) names their
 columns in a class attribute ``label_columns`` (e.g. ``("rtg",)``); the loop then puts each
@@ -29,15 +32,51 @@ with the dataset's feature statistics. Policies without the attribute need no la
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import torch
 
 
 @runtime_checkable
+class PolicySpec(Protocol):
+    """The observation and action contract of a policy, as the loop and the runner use it."""
+
+    obs_mode: str
+    """state (the 39-dim environment state) or pixels (the cameras)."""
+    cameras: tuple[str, ...]
+    """Camera keys read in pixels mode."""
+    state_key: str
+    """The proprio state's key."""
+    env_state_key: str
+    """The environment state's key (state mode)."""
+    image_size: int | None
+    """Camera size the policy expects (None: any)."""
+    horizon: int
+    """H: action steps per predicted chunk."""
+    action_dim: int
+    """D_a: the dataset's action dimensions."""
+    n_action_steps: int
+    """Steps of a chunk executed before the next prediction."""
+    time_distribution: str
+    """The flow times of training: beta (pi0) or uniform."""
+
+    @property
+    def noise_shape(self) -> tuple[int, int]:
+        """[H, D] of the noise a training step draws per sample."""
+        ...
+
+
+class FlowLoss(NamedTuple):
+    """What ``policy(batch, noise=, time=)`` returns in training (see the module docstring)."""
+
+    per_sample: torch.Tensor
+    extras: dict[str, torch.Tensor]
+
+
+@runtime_checkable
 class FlowPolicy(Protocol):
     name: str
-    config: object
+    config: PolicySpec
 
     def per_sample_loss(
         self,

@@ -79,6 +79,7 @@ from arfm.core.weights import uniform_weights
 from arfm.objectives.reinbot import expectile_loss
 from arfm.policies.normalize import Normalizer
 from arfm.policies.pi0_mini import Pi0Mini, Pi0MiniConfig, RMSNorm
+from arfm.policies.protocol import FlowLoss
 
 #: The label column (``arfm label``'s return-to-go G_t) and batch key the policy trains on.
 RTG_KEY = "rtg"
@@ -186,7 +187,7 @@ class ReinboTPi0Mini(Pi0Mini):
             "cond_rms": (condition.detach().square().mean() / tokens.square().mean()).sqrt(),
             "rtg_pred": z_hat.detach().float().mean(),
         }
-        return flow, extras
+        return FlowLoss(flow, extras)
 
     def per_sample_loss(self, batch: dict, noise=None, time=None) -> torch.Tensor:
         """Flow-matching loss per sample [B], the actions conditioned as in training (the

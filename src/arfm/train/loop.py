@@ -380,8 +380,7 @@ class Trainer:
             batch[column] = self.labels.lookup(batch["index"], column)
         set_learning_rate(self.optimizer, learning_rate(step, cfg.optim))
         with self.accelerator.autocast():
-            returned = self.policy(batch, noise=noise, time=t)
-        per_sample, extras = returned if isinstance(returned, tuple) else (returned, {})
+            per_sample, extras = self.policy(batch, noise=noise, time=t)  # a FlowLoss
         weights, stats = self.objective.weights(per_sample.detach(), advantages)
         loss = weighted_loss(per_sample, weights)
         if "aux_loss" in extras:

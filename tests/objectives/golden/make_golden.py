@@ -77,8 +77,7 @@ def case(model: torch.nn.Module, objectives: dict) -> dict:
     out: dict = {}
     for name, objective in objectives.items():
         model.zero_grad(set_to_none=True)
-        returned = model(data, noise=noise, time=time)
-        per_sample, extras = returned if isinstance(returned, tuple) else (returned, {})
+        per_sample, extras = model(data, noise=noise, time=time)
         weights, stats = objective.weights(per_sample.detach(), advantages)
         loss = weighted_loss(per_sample, weights)
         if "aux_loss" in extras:

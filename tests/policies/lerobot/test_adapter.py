@@ -60,7 +60,7 @@ def test_loss_equals_lerobot_forward_without_padding(tiny, camera_dataset):
     batch = raw_batch(tiny, camera_dataset, rows=(0, 1, 2, 3))
     assert not batch["action_is_pad"].any()
     noise, time = draws(tiny, 4)
-    mine = tiny(batch, noise=noise, time=time)
+    mine = tiny(batch, noise=noise, time=time).per_sample
     proc = tiny._lerobot_batch(batch, with_action=True)
     model = tiny.policy.model
     model.sample_noise = lambda shape, device: noise.to(device)
@@ -80,7 +80,7 @@ def test_padded_steps_are_masked(tiny, camera_dataset):
     pad = batch["action_is_pad"]
     assert pad.any() and not pad.all(dim=1).any()
     noise, time = draws(tiny, 4, seed=2)
-    mine = tiny(batch, noise=noise, time=time)
+    mine = tiny(batch, noise=noise, time=time).per_sample
     proc = tiny._lerobot_batch(batch, with_action=True)
     elem = tiny.ops.model_losses(tiny.policy, proc, noise, time)
     for i in range(4):
@@ -93,7 +93,7 @@ def test_gradients_reach_the_model(tiny, camera_dataset):
     batch = raw_batch(tiny, camera_dataset)
     noise, time = draws(tiny, 4)
     tiny.zero_grad()
-    tiny(batch, noise=noise, time=time).mean().backward()
+    tiny(batch, noise=noise, time=time).per_sample.mean().backward()
     grads = [p.grad for p in tiny.policy.model.action_out_proj.parameters()]
     assert all(g is not None and g.abs().sum() > 0 for g in grads)
 

@@ -29,7 +29,7 @@ from torch import nn
 from arfm.core.flow import sample_time
 from arfm.core.reduce import chunk_mask, masked_mean
 from arfm.io import atomic_write_text
-from arfm.policies.protocol import camera_images
+from arfm.policies.protocol import FlowLoss, camera_images
 
 SIDE_FILE = "arfm_lerobot.json"
 TINY_VLM = "tiny_vlm"  # a tiny smolvla's VLM folder (config + tokenizer), kept in its checkpoints
@@ -55,6 +55,8 @@ class PolicyView:
     state_key: str = STATE
     obs_mode: str = "pixels"
     time_distribution: str = "beta"
+    env_state_key: str = "observation.environment_state"
+    """Not read: LeRobot's policies see the cameras (pixels mode)."""
 
     @property
     def noise_shape(self) -> tuple[int, int]:
@@ -127,9 +129,9 @@ class LeRobotFlowPolicy(nn.Module):
         return next(self.policy.parameters()).device
 
     # ------------------------------------------------------------------ FlowPolicy
-    def forward(self, batch: dict, noise=None, time=None) -> torch.Tensor:
+    def forward(self, batch: dict, noise=None, time=None) -> FlowLoss:
         """The per-sample loss, through ``forward`` so that DDP's gradient hooks see it."""
-        return self.per_sample_loss(batch, noise=noise, time=time)
+        return FlowLoss(self.per_sample_loss(batch, noise=noise, time=time), {})
 
     def per_sample_loss(self, batch: dict, noise=None, time=None) -> torch.Tensor:
         """Flow-matching loss per sample [B] (docs/algorithm.md): mean over valid chunk steps and real
