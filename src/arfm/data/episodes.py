@@ -272,13 +272,29 @@ def _to_numpy(column: pa.ChunkedArray, feature: Mapping, n: int) -> np.ndarray:
     return arr.to_numpy(zero_copy_only=False)
 
 
+@lru_cache(maxsize=1)
+def video_backend() -> str:
+    """torchcodec when it loads (it needs the shared libraries of FFmpeg 4 to 8, libavutil.so.56
+    to .60), else PyAV (its wheel bundles FFmpeg): decided once per process and quietly, where
+    LeRobot's default logs a page of load errors on every decoded episode."""
+    import importlib
+
+    try:
+        importlib.import_module("torchcodec.decoders")
+        return "torchcodec"
+    except (ImportError, OSError, RuntimeError):
+        return "pyav"
+
+
 def _decode_video(meta: DatasetMeta, ep: EpisodeMeta, key: str, timestamps: np.ndarray):
     from lerobot.datasets.video_utils import decode_video_frames
 
     path = meta.root / ep.video_files[key]
     query = (ep.video_from_s[key] + timestamps.astype(np.float64)).tolist()
     try:
-        frames = decode_video_frames(path, query, VIDEO_TOLERANCE_S, return_uint8=True)
+        frames = decode_video_frames(
+            path, query, VIDEO_TOLERANCE_S, backend=video_backend(), return_uint8=True
+        )
     except Exception as err:
         raise DatasetError(f"episode {ep.episode_index}, key {key!r}: {err}") from err
     return frames.permute(0, 2, 3, 1).contiguous().numpy()  # [T, C, H, W] -> [T, H, W, C]
