@@ -42,3 +42,27 @@ def test_grid_table_layout_on_fixed_inputs():
         "| fm | 50.0 [23.7, 76.3] | 20.0 [5.7, 51.0] | 35.0 [18.1, 56.7] |\n"
         "| arfm | 70.0 [39.7, 89.2] | – | 70.0 [39.7, 89.2] |\n"
     )
+
+
+def _sr(k, n=10):
+    """A result with k successes out of n episodes (one task)."""
+    return _result({"t": [True] * k + [False] * (n - k)})
+
+
+def test_gap_closed_on_hand_made_results_and_seeds_paired_across_noise():
+    from arfm.bench.protocols import gap_closed, paired_seeds
+
+    # fm 2/10 and 4/10, oracle 8/10 and 8/10, arfm 5/10 and 6/10 at sigma 0, seeds 0 and 1.
+    by = {
+        "fm": {"0": {0: _sr(2), 1: _sr(4)}},
+        "fm_oracle": {"0": {0: _sr(8), 1: _sr(8)}},
+        "arfm": {"0": {0: _sr(5), 1: _sr(6)}},
+    }
+    (pooled, per_seed) = gap_closed({"goal": by}, ["goal"], ("fm", "fm_oracle", "arfm"), ["0"])[
+        ("goal", "arfm")
+    ]
+    assert pooled == pytest.approx((0.55 - 0.3) / (0.8 - 0.3))
+    assert per_seed == pytest.approx([(0.5 - 0.2) / 0.6, (0.6 - 0.4) / 0.4])
+    # A seed missing at one noise level is left out of everything that averages over noise.
+    noisy = {"0.1": {0: _sr(1), 2: _sr(3)}, "0.2": {0: _sr(1), 1: _sr(2), 2: _sr(3)}}
+    assert paired_seeds(noisy, ["0.1", "0.2"]) == [0, 2]

@@ -35,7 +35,7 @@ from arfm.bench.report import (
 from arfm.core.alpha import AlphaSolverConfig
 from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
-from arfm.io import atomic_write_json, check_writable
+from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHOD_NAMES
 
@@ -262,30 +262,81 @@ def run_bench(cfg: BenchConfig) -> Path:
 
 
 def load_results(cfg: BenchConfig) -> dict:
-    """suite -> method -> noise label -> [results of every seed that has one] (a partial run
-    gives partial cells; :func:`missing_results` lists what is not there)."""
+    """suite -> method -> noise label -> {seed: result} for every seed that has one (a partial
+    run gives partial cells; :func:`missing_results` lists what is not there)."""
     root = Path(cfg.out)
     out: dict = {}
     for suite in BENCH_PRESETS[cfg.preset].suites:
         for method in cfg.methods:
             for sigma in cfg.noise:
-                paths = [eval_path(root, suite, method, seed, sigma) for seed in cfg.seeds]
-                rs = [json.loads(p.read_text()) for p in paths if p.is_file()]
-                out.setdefault(suite, {}).setdefault(method, {})[f"{sigma:g}"] = rs
+                found = {}
+                for seed in cfg.seeds:
+                    path = eval_path(root, suite, method, seed, sigma)
+                    if path.is_file():
+                        found[seed] = json.loads(path.read_text())
+                out.setdefault(suite, {}).setdefault(method, {})[f"{sigma:g}"] = found
     return out
 
 
 def missing_results(cfg: BenchConfig) -> list[str]:
-    """The evaluations of the plan that have no result file yet."""
+    """The (suite, method, seed) units of the plan with an evaluation missing, one line each."""
     root = Path(cfg.out)
-    return [
-        f"{suite} {method} seed {seed} noise {sigma:g}"
-        for suite in BENCH_PRESETS[cfg.preset].suites
-        for method in cfg.methods
-        for seed in cfg.seeds
-        for sigma in cfg.noise
-        if not eval_path(root, suite, method, seed, sigma).is_file()
-    ]
+    lines = []
+    for suite in BENCH_PRESETS[cfg.preset].suites:
+        for method in cfg.methods:
+            for seed in cfg.seeds:
+                gone = [
+                    f"{sigma:g}"
+                    for sigma in cfg.noise
+                    if not eval_path(root, suite, method, seed, sigma).is_file()
+                ]
+                if gone:
+                    what = "" if len(gone) == len(cfg.noise) else f" noise {','.join(gone)}"
+                    lines.append(f"{suite} {method} seed {seed}{what}")
+    return lines
+
+
+def paired_seeds(by_noise: dict, noises: list[str]) -> list:
+    """The seeds evaluated at every one of ``noises`` (a partial run's averages pool those)."""
+    common = None
+    for n in noises:
+        seeds = set(by_noise.get(n, {}))
+        common = seeds if common is None else common & seeds
+    return sorted(common or ())
+
+
+def gap_closed(results: dict, suites: list[str], methods: tuple[str, ...], noises: list[str]):
+    """(m - fm) / (fm_oracle - fm) of the SR pooled over ``noises`` and over the seeds that all
+    three have, per suite; and per training seed (seed k of each method), for the spread."""
+    out = {}
+    for suite in suites:
+        by = results[suite]
+        if "fm" not in by or "fm_oracle" not in by:
+            continue
+        for m in methods:
+            if m in ("fm", "fm_oracle"):
+                continue
+            seeds = sorted(
+                set.intersection(
+                    *(set(paired_seeds(by[x], noises)) for x in ("fm", "fm_oracle", m))
+                )
+            )
+            if not seeds:
+                continue
+
+            out[(suite, m)] = (
+                _gap_ratio(by, m, seeds, noises),
+                [_gap_ratio(by, m, [k], noises) for k in seeds],
+            )
+    return out
+
+
+def _gap_ratio(by: dict, method: str, seeds: list, noises: list[str]) -> float:
+    def sr(name: str) -> float:
+        return pool([by[name][n][k] for n in noises for k in seeds]).sr
+
+    gap = sr("fm_oracle") - sr("fm")
+    return (sr(method) - sr("fm")) / gap if gap > 0 else float("nan")
 
 
 def tables(cfg: BenchConfig, results: dict) -> str:
@@ -295,18 +346,18 @@ def tables(cfg: BenchConfig, results: dict) -> str:
     ]
     parts.append("Success rate in percent over all seeds' evaluation episodes, 95% Wilson interval in "
                  "brackets, ± the standard deviation between training seeds.\n")  # fmt: skip
-    clean = {m: {s: pool(results[s][m]["0"]) for s in suites} for m in cfg.methods}
+    clean = {m: {s: pool(list(results[s][m]["0"].values())) for s in suites} for m in cfg.methods}
     parts += ["## Multi-task success rate (σ = 0)\n", grid_table(clean, suites, average="average")]
+    gaps = {"σ = 0": gap_closed(results, suites, cfg.methods, ["0"])}
     if cfg.protocol == "perturbation":
         noisy = [f"{s:g}" for s in PERTURBATION_NOISE]
-        n_seeds = len(cfg.seeds)
         avg = {
             m: {
                 # a partial run pools the seeds evaluated at every noise level
                 s: pool_seeds(
                     [
                         [results[s][m][n][k] for n in noisy]
-                        for k in range(min(n_seeds, *(len(results[s][m][n]) for n in noisy)))
+                        for k in paired_seeds(results[s][m], noisy)
                     ]
                 )
                 for s in suites
@@ -317,13 +368,39 @@ def tables(cfg: BenchConfig, results: dict) -> str:
             "\n## Action perturbation, averaged over σ ∈ {0.1, 0.2, 0.3}\n",
             grid_table(avg, suites, average="average"),
         ]
+        gaps["σ ∈ {0.1, 0.2, 0.3}"] = gap_closed(results, suites, cfg.methods, noisy)
+    parts.append(gap_table(gaps))
+    if cfg.protocol == "perturbation":
         for s in suites:
-            per = {m: {n: pool(results[s][m][n]) for n in ["0", *noisy]} for m in cfg.methods}
+            per = {
+                m: {n: pool(list(results[s][m][n].values())) for n in ["0", *noisy]}
+                for m in cfg.methods
+            }
             parts += [
                 f"\n### {s}: per noise level\n",
                 grid_table(per, ["0", *noisy], column_label=noise_label),
             ]
     return "\n".join(parts)
+
+
+def gap_table(gaps: dict) -> str:
+    """The fraction of the oracle gap each method closes, per suite and noise setting."""
+    rows = []
+    for setting, by in gaps.items():
+        for (suite, method), (pooled, per_seed) in by.items():
+            finite = [v for v in per_seed if v == v]
+            spread = f"{min(finite):+.2f} to {max(finite):+.2f}" if finite else "–"
+            rows.append(
+                [setting, suite, method_label(method), f"{pooled:+.2f}", spread, str(len(per_seed))]
+            )
+    if not rows:
+        return ""
+    return (
+        "\n## Fraction of the oracle gap closed\n\n(SR_method − SR_fm) / (SR_fm_oracle − SR_fm), "
+        "SRs pooled over the seeds all three have; 0 is fm, 1 the oracle filter. The range is "
+        "over training seeds, pairing seed k of each method.\n\n"
+        + markdown_table(["noise", "suite", "method", "gap closed", "per seed", "seeds"], rows)
+    )
 
 
 def diagnostics_table(cfg: BenchConfig) -> str:
@@ -366,15 +443,15 @@ def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
     missing = missing_results(cfg)
     if missing:
         text += (
-            f"\n**Partial run**: {len(missing)} evaluation(s) missing, their cells pool the seeds "
-            "that have one: " + "; ".join(missing) + ".\n"
+            f"\n**Partial run**: evaluations missing for {len(missing)} (suite, method, seed) "
+            "unit(s); their cells pool the seeds that have one: " + "; ".join(missing) + ".\n"
         )
     if seconds is not None:
         text += f"\nWall time of this invocation: {seconds / 60:.1f} min.\n"
-    (root / "tables.md").write_text(text)
+    atomic_write_text(root / "tables.md", text)
     summary = {
         suite: {
-            m: {n: dataclasses.asdict(pool(rs)) for n, rs in by_n.items()}
+            m: {n: dataclasses.asdict(pool(list(rs.values()))) for n, rs in by_n.items()}
             for m, by_n in by_m.items()
         }
         for suite, by_m in results.items()
@@ -383,7 +460,7 @@ def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
     if cfg.protocol == "perturbation":
         for suite, by_m in results.items():
             cells = {
-                m: {n: pool(rs) for n, rs in by_n.items() if rs}
+                m: {n: pool(list(rs.values())) for n, rs in by_n.items() if rs}
                 for m, by_n in by_m.items()
                 if any(by_n.values())  # a partial run plots what it has
             }
