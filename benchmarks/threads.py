@@ -10,6 +10,8 @@ throughput (steps/s of all processes together):
 2. two processes side by side, both with the default;
 3. two side by side with arfm's choice (``arfm.threads.configure_threads``: the second starts
    after the first has claimed its threads and takes what is left);
+
+Every process builds its model and warms up first; then all time their steps together.
 4. two side by side with one thread each (``--run.threads 1``).
 
 Run it on an otherwise idle machine: the scenarios are only comparable with each other.
@@ -44,7 +46,7 @@ def worker(preset: str, steps: int, threads: str) -> None:
         n = torch.get_num_threads()
     else:
         n = configure_threads(int(threads))
-    print(json.dumps({"ready": True, "threads": n}), flush=True)
+    print(json.dumps({"claimed": True, "threads": n}), flush=True)
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from train import fake_batch
 
@@ -58,16 +60,23 @@ def worker(preset: str, steps: int, threads: str) -> None:
     noise = torch.randn(b, cfg.policy.horizon, cfg.policy.action_dim, generator=gen)
     t = torch.rand(b, generator=gen)
     objective = FlowMatching()
-    times = []
-    for i in range(steps + 5):
-        t0 = time.perf_counter()
-        per_sample = policy(batch, noise=noise, time=t)
+
+    def step() -> None:
+        per_sample = policy(batch, noise=noise, time=t).per_sample
         w, _ = objective.weights(per_sample.detach(), None)
         opt.zero_grad(set_to_none=True)
         weighted_loss(per_sample, w).backward()
         opt.step()
-        if i >= 5:
-            times.append(time.perf_counter() - t0)
+
+    for _ in range(5):  # warm-up, then wait until every process is ready: all time together
+        step()
+    print(json.dumps({"ready": True}), flush=True)
+    sys.stdin.readline()
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
     print(json.dumps({"threads": n, "median_s": statistics.median(times)}), flush=True)
 
 
@@ -77,9 +86,16 @@ def scenario(label: str, modes: list[str], args) -> dict:
         cmd = [sys.executable, __file__, WORKER, args.preset, str(args.steps), mode]
         # PyTorch's and arfm's own choices, whatever the parent's environment says.
         env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
-        json.loads(proc.stdout.readline())  # started and claimed before the next one starts
+        proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
+        )
+        json.loads(proc.stdout.readline())  # its threads chosen before the next one starts
         procs.append(proc)
+    for p in procs:
+        json.loads(p.stdout.readline())  # built and warmed up
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
     results = [json.loads(p.stdout.readline()) for p in procs]
     for p in procs:
         p.wait()

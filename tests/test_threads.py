@@ -16,8 +16,22 @@ def machine(monkeypatch, tmp_path):
     monkeypatch.setattr(threads, "available_cores", lambda: 4)
     monkeypatch.setattr(threads, "CLAIMS", tmp_path / "claims")
     load = {"value": 0.0}
-    monkeypatch.setattr(os, "getloadavg", lambda: (load["value"], 0.0, 0.0))
+    monkeypatch.setattr(threads, "running_others", lambda: load["value"])
     return load
+
+
+def test_the_running_count_leaves_this_process_out(monkeypatch):
+    # This process is running while it reads the count; an idle machine shows little else.
+    assert threads.running_others(samples=3, interval_s=0.0) >= 0
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        import time
+
+        time.sleep(0.3)
+        assert threads.running_others(samples=5) >= 1  # the spinning process is seen
+    finally:
+        busy.kill()
+        busy.wait()
 
 
 def test_an_idle_machine_gives_every_core_and_a_loaded_one_what_is_left(machine):

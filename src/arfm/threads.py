@@ -5,12 +5,15 @@ PyTorch takes one intra-op thread per core by default, whatever else runs. On a 
 training step beside a second training, or beside a 2-worker collection, then costs several
 times its time alone (``benchmarks/threads.py`` measures it). arfm chooses instead:
 
-    threads = max(1, cores - busy),   busy = max(1-minute load average, threads claimed)
+    threads = max(1, cores - busy),   busy = max(runnable threads of others, threads claimed)
 
-where *claimed* counts the threads that other live arfm processes on this machine took (each
-writes its choice to ``$TMPDIR/arfm-threads/<pid>`` and removes it when it ends; the file of a
-process that died is ignored). The load average sees every other program, the claims see arfm
-processes that started a moment ago, before the load average has caught up. An explicit number
+where the runnable threads are the kernel's count of tasks ready to run (``procs_running`` of
+``/proc/stat``, the median of a few samples, less this process's own), and *claimed* counts the
+threads that other live arfm processes on this machine took (each writes its choice to
+``$TMPDIR/arfm-threads/<pid>`` and removes it when it ends; the file of a process that died is
+ignored). The runnable count sees every other program as it is now (a load average would lag a
+minute and count this process's own earlier work, e.g. the collection before a training); the
+claims see arfm processes that hold cores while momentarily idle. An explicit number
 (``--run.threads``, ``arfm eval --threads``) or ``OMP_NUM_THREADS`` in the environment wins.
 Worker processes (collection, labelling, evaluation environments) use one thread each, and their
 parent claims one core per worker.
@@ -70,8 +73,27 @@ def choose_threads(requested: int | None = None) -> int:
     if env.isdigit() and int(env) >= 1:
         return int(env)
     cores = available_cores()
-    busy = max(os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0, claimed_by_others())
+    busy = max(running_others(), claimed_by_others())
     return max(1, min(cores, round(cores - busy)))
+
+
+def running_others(samples: int = 5, interval_s: float = 0.02) -> float:
+    """Threads of other processes ready to run now: the median of a few ``procs_running``
+    samples, less this process's own one (the 1-minute load average where /proc is missing)."""
+    import statistics
+    import time
+
+    counts = []
+    for i in range(samples):
+        try:
+            with open("/proc/stat") as f:
+                line = next(ln for ln in f if ln.startswith("procs_running"))
+            counts.append(int(line.split()[1]) - 1)
+        except (OSError, StopIteration, ValueError):
+            return os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+        if i + 1 < samples:
+            time.sleep(interval_s)
+    return max(0.0, statistics.median(counts))
 
 
 def configure_threads(requested: int | None = None) -> int:
