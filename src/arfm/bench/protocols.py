@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.bench import stages
+from arfm.bench import ablation, stages
 from arfm.bench.report import (
     grid_table,
     markdown_table,
@@ -39,7 +39,7 @@ from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHOD_NAMES
 
-PROTOCOLS = ("multitask", "perturbation")
+PROTOCOLS = ("multitask", "perturbation", "ablation")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
 
 
@@ -125,7 +125,26 @@ class BenchConfig:
 
     @property
     def noise(self) -> tuple[float, ...]:
+        if self.protocol == "ablation":
+            return ablation.NOISE
         return (0.0,) if self.protocol == "multitask" else (0.0, *PERTURBATION_NOISE)
+
+    @property
+    def suites(self) -> tuple[str, ...]:
+        """The suites of the run: the preset's (the ablation: its first)."""
+        suites = BENCH_PRESETS[self.preset].suites
+        return suites[:1] if self.protocol == "ablation" else suites
+
+    @property
+    def units(self) -> list[tuple[str, str, ablation.Arm | None]]:
+        """(name of the run folder, method, ablation arm or None): what is trained per seed."""
+        if self.protocol == "ablation":
+            return [(a.name, a.method, a) for a in ablation.arms()]
+        return [(m, m, None) for m in self.methods]
+
+    @property
+    def names(self) -> list[str]:
+        return [name for name, _, _ in self.units]
 
 
 def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineConfig:
@@ -154,11 +173,11 @@ def plan(cfg: BenchConfig) -> list[dict]:
     """Every unit of work with its output file and whether it is done."""
     root = Path(cfg.out)
     items = []
-    for suite in BENCH_PRESETS[cfg.preset].suites:
+    for suite in cfg.suites:
         data = root / "data" / suite
         items.append({"what": f"collect {suite}", "done": (data / COLLECTION_FILE).is_file()})
         items.append({"what": f"label {suite}", "done": (data / LABELS_FILE).is_file()})
-        for method in cfg.methods:
+        for method in cfg.names:
             for seed in cfg.seeds:
                 run = run_dir(root, suite, method, seed)
                 evaluated = all(
@@ -229,9 +248,13 @@ def _trained(run: Path, steps: int) -> bool:
 def check_bench(cfg: BenchConfig) -> None:
     """Every stage configuration of the run, built before any work (stages.check_pipeline)."""
     root = Path(cfg.out)
-    for suite in BENCH_PRESETS[cfg.preset].suites:
+    for suite in cfg.suites:
         for seed in cfg.seeds:
-            stages.check_pipeline(pipeline_config(cfg, suite, seed), root)
+            base = pipeline_config(cfg, suite, seed)
+            stages.check_pipeline(base, root)
+            for _, _, arm in cfg.units:
+                if arm is not None:
+                    stages.train_config(ablation.arm_config(base, arm), root, arm.method, root)
 
 
 def run_bench(cfg: BenchConfig) -> Path:
@@ -242,21 +265,23 @@ def run_bench(cfg: BenchConfig) -> Path:
     check_bench(cfg)
     root = Path(cfg.out)
     check_writable(root, "the bench's outputs")
-    for suite in BENCH_PRESETS[cfg.preset].suites:
+    for suite in cfg.suites:
         data = root / "data" / suite
         base = pipeline_config(cfg, suite, cfg.seeds[0])
         stages.stage_collect(dataclasses.replace(base, seed=0), data)
         stages.stage_label(base, data)
-        for method in cfg.methods:
+        for name, method, arm in cfg.units:
             for seed in cfg.seeds:
                 dc = pipeline_config(cfg, suite, seed)
-                run = run_dir(root, suite, method, seed)
-                paths = {s: eval_path(root, suite, method, seed, s) for s in cfg.noise}
+                if arm is not None:
+                    dc = ablation.arm_config(dc, arm)
+                run = run_dir(root, suite, name, seed)
+                paths = {s: eval_path(root, suite, name, seed, s) for s in cfg.noise}
                 if all(p.is_file() for p in paths.values()):
                     continue  # e.g. results/ copied into a fresh --out: no checkpoint needed
                 with OutputLock(paths[cfg.noise[0]].parent, "arfm bench (evaluation)"):
                     stages.stage_train(dc, data, method, run)
-                    summarise_run(run, summary_path(root, suite, method, seed))
+                    summarise_run(run, summary_path(root, suite, name, seed))
                     stages.evaluate_run(dc, run, paths)
     return write_tables(cfg, time.perf_counter() - started)
 
@@ -266,8 +291,8 @@ def load_results(cfg: BenchConfig) -> dict:
     run gives partial cells; :func:`missing_results` lists what is not there)."""
     root = Path(cfg.out)
     out: dict = {}
-    for suite in BENCH_PRESETS[cfg.preset].suites:
-        for method in cfg.methods:
+    for suite in cfg.suites:
+        for method in cfg.names:
             for sigma in cfg.noise:
                 found = {}
                 for seed in cfg.seeds:
@@ -282,8 +307,8 @@ def missing_results(cfg: BenchConfig) -> list[str]:
     """The (suite, method, seed) units of the plan with an evaluation missing, one line each."""
     root = Path(cfg.out)
     lines = []
-    for suite in BENCH_PRESETS[cfg.preset].suites:
-        for method in cfg.methods:
+    for suite in cfg.suites:
+        for method in cfg.names:
             for seed in cfg.seeds:
                 gone = [
                     f"{sigma:g}"
@@ -413,8 +438,8 @@ def diagnostics_table(cfg: BenchConfig) -> str:
         "train/cond_rms": "ReinboT cond_rms",
     }
     rows = []
-    for suite in BENCH_PRESETS[cfg.preset].suites:
-        for method in cfg.methods:
+    for suite in cfg.suites:
+        for method in cfg.names:
             found = []
             for seed in cfg.seeds:
                 run = run_dir(root, suite, method, seed)
@@ -436,10 +461,44 @@ def diagnostics_table(cfg: BenchConfig) -> str:
     )
 
 
+def ablation_tables(cfg: BenchConfig, results: dict) -> str:
+    """The ablation's table and plots (arfm.bench.ablation), for its one suite."""
+    root = Path(cfg.out)
+    suite = cfg.suites[0]
+    summaries = {
+        name: [
+            s
+            for seed in cfg.seeds
+            if (
+                s := summarise_run(
+                    run_dir(root, suite, name, seed), summary_path(root, suite, name, seed)
+                )
+            )
+        ]
+        for name in cfg.names
+    }
+    base = pipeline_config(cfg, suite, cfg.seeds[0])
+    head = (
+        f"# arfm bench: ablation, preset {cfg.preset}, suite {suite}, seeds "
+        f"{', '.join(map(str, cfg.seeds))}\n\n"
+    )
+    lines = [head, ablation.ablation_table(base, results[suite], summaries)]
+    for grid in ("lambda", "iters"):
+        path = ablation.plot_ablation(
+            root / f"ablation_{grid}.png", results[suite], summaries, grid
+        )
+        if path is not None:
+            lines.append(f"\n![{grid}]({path.name})\n")
+    return "\n".join(lines)
+
+
 def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
     root = Path(cfg.out)
     results = load_results(cfg)
-    text = tables(cfg, results) + diagnostics_table(cfg)
+    if cfg.protocol == "ablation":
+        text = ablation_tables(cfg, results)
+    else:
+        text = tables(cfg, results) + diagnostics_table(cfg)
     missing = missing_results(cfg)
     if missing:
         text += (

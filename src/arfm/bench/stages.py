@@ -46,6 +46,8 @@ class PipelineConfig:
     """ARFM's lambda (units: loss^2 per advantage), or auto (calibrated over the run to target_ess, docs/algorithm.md); 10: the bench's calibration from training diagnostics, (4e^2 - 2e) sigma_L^2 / sigma_R with sigma_L^2 = 0.42 measured on goal data, so that alpha* is on average RWR's fixed 1 (results/bench/lambda_calibration.json); the paper's 5e-4 would pin it at alpha_min."""
     target_ess: float = 0.8
     """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
+    iters: int = 20
+    """M: Algorithm 1's bisection steps (arfm)."""
     noise: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3)
     """Action-noise sigmas of the evaluation."""
     eval_episodes_per_task: int = 20
@@ -148,7 +150,9 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     objective = dataclasses.replace(
         base.objective,
         method=method,
-        solver=dataclasses.replace(base.objective.solver, lam=cfg.lam, target_ess=cfg.target_ess),
+        solver=dataclasses.replace(
+            base.objective.solver, lam=cfg.lam, target_ess=cfg.target_ess, iters=cfg.iters
+        ),
     )
     # A decaying schedule is fitted to the run's length; a flat one (the bench preset) is left as
     # it is, so that a run lengthened later resumes with the same configuration.

@@ -1,0 +1,163 @@
+"""`arfm bench --protocol ablation`: ARFM's sensitivity to lambda and to the bisection length M.
+
+    arms   fm, rwr                           references (horizontal lines in the plots)
+           arfm at lambda in LAMBDAS         the paper's grid around its 5e-4
+           arfm at lambda = auto, target ESS in TARGETS   (docs/algorithm.md)
+           arfm at M in ITERS                at the preset's lambda
+    noise  sigma in {0, 0.2}
+    suite  the bench preset's first suite
+
+Each arm is trained and evaluated for every seed exactly as in the other protocols (one run folder
+``runs/<suite>/<arm>/seed<k>``, one evaluation JSON per noise level, a training summary beside
+them), so the run resumes per unit, ``--dry_run`` lists every grid point and ``--report_only``
+rebuilds the tables from the JSONs. Outputs: ``tables.md`` (SR at both noise levels, mean alpha*
+and ESS/B over the last 10% of training, per arm), ``ablation_lambda.png`` and
+``ablation_iters.png`` (SR, alpha* and ESS/B against the grid, fm and rwr as reference lines).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from arfm.bench import stages
+from arfm.bench.report import markdown_table, pool
+
+LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
+TARGETS = (0.6, 0.8, 0.9)
+ITERS = (1, 5, 10, 20)
+NOISE = (0.0, 0.2)
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One point of the ablation: a method and the solver settings it trains with."""
+
+    name: str
+    method: str
+    lam: float | str | None = None
+    target_ess: float | None = None
+    iters: int | None = None
+    grid: str = ""
+    """lambda, auto or iters (which plot the point belongs to); empty for the references."""
+
+
+def arms() -> list[Arm]:
+    out = [Arm("fm", "fm"), Arm("rwr", "rwr")]
+    out += [Arm(f"arfm-lam{lam:g}", "arfm", lam=lam, grid="lambda") for lam in LAMBDAS]
+    out += [Arm(f"arfm-auto{t:g}", "arfm", lam="auto", target_ess=t, grid="auto") for t in TARGETS]
+    out += [Arm(f"arfm-M{m}", "arfm", iters=m, grid="iters") for m in ITERS]
+    return out
+
+
+def arm_config(base: stages.PipelineConfig, arm: Arm) -> stages.PipelineConfig:
+    """The pipeline settings of one arm (the base's lambda unless the arm sets one)."""
+    return replace(
+        base,
+        lam=base.lam if arm.lam is None else arm.lam,
+        target_ess=base.target_ess if arm.target_ess is None else arm.target_ess,
+        iters=base.iters if arm.iters is None else arm.iters,
+        noise=NOISE,
+    )
+
+
+def summary_means(summary: dict | None, key: str) -> float | None:
+    return None if summary is None else summary["means"].get(key)
+
+
+def _lam(lam) -> str:
+    return lam if isinstance(lam, str) else f"{lam:g}"
+
+
+def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
+    """results: arm -> noise label -> {seed: result}; summaries: arm -> [summary per seed]."""
+    rows = []
+    for arm in arms():
+        cells = []
+        for sigma in NOISE:
+            found = list(results.get(arm.name, {}).get(f"{sigma:g}", {}).values())
+            cells.append(pool(found).text() if found else "–")
+        for key in ("train/alpha", "train/ess_frac"):
+            vals = [
+                v for s in summaries.get(arm.name, []) if (v := summary_means(s, key)) is not None
+            ]
+            cells.append(f"{sum(vals) / len(vals):.3g}" if vals else "–")
+        if arm.grid == "lambda":
+            setting = f"λ = {arm.lam:g}"
+        elif arm.grid == "auto":
+            setting = f"λ = auto, target ESS {arm.target_ess:g}"
+        elif arm.grid == "iters":
+            setting = f"M = {arm.iters} (λ = {_lam(cfg.lam)})"
+        else:
+            setting = "reference"
+        rows.append([arm.name, setting, *cells])
+    return rows
+
+
+def ablation_table(cfg, results: dict, summaries: dict) -> str:
+    header = ["arm", "setting", *(f"SR σ = {s:g}" for s in NOISE), "alpha*", "ESS/B"]
+    return (
+        "## Ablation: λ and the bisection length M (arfm), fm and rwr as references\n\n"
+        "SR in percent over all seeds' evaluation episodes with its 95% Wilson interval and ± the "
+        "standard deviation between seeds; alpha* and ESS/B: mean over the last 10% of training "
+        "and over seeds.\n\n" + markdown_table(header, ablation_rows(cfg, results, summaries))
+    )
+
+
+def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path | None:
+    """SR at both noise levels, alpha* and ESS/B against lambda (log axis) or M; fm and rwr as
+    horizontal lines. The auto targets are in the table only (they have no lambda to plot at)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points = [a for a in arms() if a.grid == grid]
+    x_of = (lambda a: a.lam) if grid == "lambda" else (lambda a: a.iters)
+    if not any(results.get(a.name) for a in points):
+        return None
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), dpi=120)
+    for i, sigma in enumerate(NOISE):
+        key = f"{sigma:g}"
+        xs, ys = [], []
+        for a in points:
+            found = list(results.get(a.name, {}).get(key, {}).values())
+            if found:
+                xs.append(x_of(a))
+                ys.append(100 * pool(found).sr)
+        axes[0].plot(xs, ys, marker="o", color=f"C{i}", label=f"arfm, σ = {sigma:g}")
+        for ref, style in (("fm", ":"), ("rwr", "--")):
+            found = list(results.get(ref, {}).get(key, {}).values())
+            if found:
+                axes[0].axhline(100 * pool(found).sr, color=f"C{i}", linestyle=style, alpha=0.7,
+                                label=f"{ref}, σ = {sigma:g}")  # fmt: skip
+    for ax, key, label in (
+        (axes[1], "train/alpha", "alpha*"),
+        (axes[2], "train/ess_frac", "ESS/B"),
+    ):
+        xs, ys = [], []
+        for a in points:
+            vals = [
+                v for s in summaries.get(a.name, []) if (v := summary_means(s, key)) is not None
+            ]
+            if vals:
+                xs.append(x_of(a))
+                ys.append(sum(vals) / len(vals))
+        ax.plot(xs, ys, marker="o")
+        for ref in ("fm", "rwr"):
+            vals = [v for s in summaries.get(ref, []) if (v := summary_means(s, key)) is not None]
+            if vals:
+                ax.axhline(sum(vals) / len(vals), linestyle=":", alpha=0.6, label=ref)
+        ax.set_ylabel(label)
+        ax.legend(fontsize=6)
+    for ax in axes:
+        ax.set_xlabel("λ" if grid == "lambda" else "bisection iterations M")
+        if grid == "lambda":
+            ax.set_xscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success rate (%)")
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
