@@ -26,8 +26,6 @@ from arfm.io import atomic_write_json, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHODS
 
-#: The demo's settings are the pipeline's defaults.
-
 
 def write_report(
     cfg: PipelineConfig, root: Path, evals: dict, labels: dict, seconds: float
