@@ -1,17 +1,10 @@
 """Output locks (arfm.locks) and the write check (arfm.io)."""
 
-import subprocess
-import sys
-
 import pytest
 
 from arfm.io import OutputNotWritable, check_writable
 from arfm.locks import LOCK_FILE, OutputBusyError, OutputLock, lock_path
-
-HOLD = (
-    "import sys, time; from arfm.locks import OutputLock; "
-    "OutputLock(sys.argv[1], 'arfm demo').acquire(); print('held', flush=True); time.sleep(60)"
-)
+from tests.lock_holder import held_by_another_process
 
 
 def test_lock_paths():
@@ -21,16 +14,9 @@ def test_lock_paths():
 
 def test_another_process_is_refused_with_its_name_and_a_dead_one_leaves_no_lock(tmp_path):
     out = tmp_path / "out"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True
-    )
-    try:
-        assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(OutputBusyError, match=rf"`arfm demo` \(pid {holder.pid} on .*since"):
+    with held_by_another_process(out, "arfm demo") as pid:  # noqa: SIM117  (pid is needed)
+        with pytest.raises(OutputBusyError, match=rf"`arfm demo` \(pid {pid} on .*since"):
             OutputLock(out, "arfm train").acquire()
-    finally:
-        holder.kill()
-        holder.wait()
     with OutputLock(out, "arfm train"):  # the killed holder's file is taken over
         assert (out / LOCK_FILE).is_file()
     assert not (out / LOCK_FILE).exists()  # a normal release removes it

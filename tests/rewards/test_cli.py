@@ -58,27 +58,15 @@ def test_repo_id_finds_a_local_dataset(libero_copy, monkeypatch, capsys):
     assert (libero_copy / LABELS_FILE).is_file()
 
 
-def test_label_refuses_a_busy_or_unwritable_dataset_before_labelling(libero_copy, capsys):
-    import subprocess
-    import sys
-
+def test_label_refuses_a_busy_dataset_before_labelling(libero_copy, capsys):
     from arfm.locks import lock_path
+    from tests.lock_holder import held_by_another_process
 
     argv = ["label", "--dataset", str(libero_copy), "--workers", "1", "--progress", "false"]
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from arfm.locks import OutputLock; "
-         "OutputLock(sys.argv[1], 'arfm collect', file=True).acquire(); print('held', flush=True); "
-         "time.sleep(60)", str(libero_copy)],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert holder.stdout.readline().strip() == "held"
+    with held_by_another_process(libero_copy, "arfm collect", file=True) as pid:
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert f"pid {holder.pid}" in err and "arfm collect" in err
+        assert f"pid {pid}" in err and "arfm collect" in err
         assert not (libero_copy / LABELS_FILE).exists()
-    finally:
-        holder.kill()
-        holder.wait()
     assert lock_path(libero_copy, file=True).parent == libero_copy.parent
     assert main(["label"]) == 2 and "give --dataset" in capsys.readouterr().err

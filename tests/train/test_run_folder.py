@@ -4,22 +4,13 @@ import dataclasses
 import json
 import os
 import shutil
-import subprocess
-import sys
 
 import pytest
 
 from arfm.train.loop import Trainer, TrainingError
+from tests.lock_holder import held_by_another_process
 from tests.synthetic import make_metaworld_like
 from tests.train.conftest import tiny_config
-
-HOLD = """
-import sys, time
-from arfm.locks import OutputLock
-OutputLock(sys.argv[1], "arfm train (holder)").acquire()
-print("held", flush=True)
-time.sleep(120)
-"""
 
 
 def _log(out):
@@ -28,17 +19,10 @@ def _log(out):
 
 def test_a_second_writer_meets_the_lock_and_a_killed_holder_leaves_none(labelled_dataset, tmp_path):
     out = tmp_path / "run"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True
-    )
-    try:
-        assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(TrainingError, match=rf"pid {holder.pid} .*another output folder"):
+    with held_by_another_process(out, "arfm train (holder)") as pid:
+        with pytest.raises(TrainingError, match=rf"pid {pid} .*another output folder"):
             Trainer(tiny_config(labelled_dataset, out, method="fm", steps=2), progress=False)
         assert not (out / "train_config.json").exists()  # nothing written by the refused run
-    finally:
-        holder.kill()
-        holder.wait()
     # kill -9 released the lock with the process: the folder is usable at once.
     Trainer(tiny_config(labelled_dataset, out, method="fm", steps=2), progress=False).fit()
     assert [r["step"] for r in _log(out)] == [1, 2]
