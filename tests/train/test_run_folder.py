@@ -124,6 +124,7 @@ def test_a_resumed_run_keeps_the_thread_count_it_started_with(labelled_dataset, 
 
 def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path, monkeypatch):
     from arfm.policies.pi0_mini import Pi0Mini
+    from arfm.policies.protocol import FlowLoss
 
     original, calls = Pi0Mini.forward, []
 
@@ -131,7 +132,9 @@ def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path,
         def forward(self, *args, **kwargs):
             calls.append(1)
             out = original(self, *args, **kwargs)
-            return out * float("nan") if len(calls) >= step else out
+            if len(calls) >= step:
+                return FlowLoss(out.per_sample * float("nan"), out.extras)
+            return out
 
         return forward
 
