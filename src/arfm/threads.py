@@ -28,6 +28,7 @@ import tempfile
 from pathlib import Path
 
 CLAIMS = Path(tempfile.gettempdir()) / "arfm-threads"
+_registered: set[Path] = set()
 
 
 def available_cores() -> int:
@@ -113,7 +114,9 @@ def claim(n: int) -> None:
         CLAIMS.mkdir(parents=True, exist_ok=True)
         mine = CLAIMS / str(os.getpid())
         mine.write_text(str(n))
-        atexit.register(_unclaim, mine)
+        if mine not in _registered:  # one removal at exit, however often the claim changes
+            _registered.add(mine)
+            atexit.register(_unclaim, mine)
 
 
 def _unclaim(path: Path) -> None:

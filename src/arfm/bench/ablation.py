@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from arfm.bench import stages
-from arfm.bench.report import markdown_table, pool
+from arfm.bench.report import markdown_table, mean_diagnostic, pool
 
 LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
 TARGETS = (0.6, 0.8, 0.9)
@@ -61,14 +61,6 @@ def arm_config(base: stages.PipelineConfig, arm: Arm) -> stages.PipelineConfig:
     )
 
 
-def summary_means(summary: dict | None, key: str) -> float | None:
-    return None if summary is None else summary["means"].get(key)
-
-
-def _lam(lam) -> str:
-    return lam if isinstance(lam, str) else f"{lam:g}"
-
-
 def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
     """results: arm -> noise label -> {seed: result}; summaries: arm -> [summary per seed]."""
     rows = []
@@ -78,16 +70,14 @@ def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
             found = list(results.get(arm.name, {}).get(f"{sigma:g}", {}).values())
             cells.append(pool(found).text() if found else "–")
         for key in ("train/alpha", "train/ess_frac"):
-            vals = [
-                v for s in summaries.get(arm.name, []) if (v := summary_means(s, key)) is not None
-            ]
-            cells.append(f"{sum(vals) / len(vals):.3g}" if vals else "–")
+            mean = mean_diagnostic(summaries, arm.name, key)
+            cells.append("–" if mean is None else f"{mean:.3g}")
         if arm.grid == "lambda":
             setting = f"λ = {arm.lam:g}"
         elif arm.grid == "auto":
             setting = f"λ = auto, target ESS {arm.target_ess:g}"
         elif arm.grid == "iters":
-            setting = f"M = {arm.iters} (λ = {_lam(cfg.lam)})"
+            setting = f"M = {arm.iters} (λ = {stages.lam_text(cfg)})"
         else:
             setting = "reference"
         rows.append([arm.name, setting, *cells])
@@ -137,17 +127,15 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
     ):
         xs, ys = [], []
         for a in points:
-            vals = [
-                v for s in summaries.get(a.name, []) if (v := summary_means(s, key)) is not None
-            ]
-            if vals:
+            mean = mean_diagnostic(summaries, a.name, key)
+            if mean is not None:
                 xs.append(x_of(a))
-                ys.append(sum(vals) / len(vals))
+                ys.append(mean)
         ax.plot(xs, ys, marker="o")
         for ref in ("fm", "rwr"):
-            vals = [v for s in summaries.get(ref, []) if (v := summary_means(s, key)) is not None]
-            if vals:
-                ax.axhline(sum(vals) / len(vals), linestyle=":", alpha=0.6, label=ref)
+            mean = mean_diagnostic(summaries, ref, key)
+            if mean is not None:
+                ax.axhline(mean, linestyle=":", alpha=0.6, label=ref)
         ax.set_ylabel(label)
         ax.legend(fontsize=6)
     for ax in axes:

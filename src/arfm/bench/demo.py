@@ -15,6 +15,7 @@ from arfm.bench.report import grid_table, noise_label, plot_sr_vs_noise, plot_tr
 from arfm.bench.stages import (
     PipelineConfig,
     check_pipeline,
+    lam_text,
     read_log,
     say,
     stage_collect,
@@ -74,13 +75,6 @@ def write_report(
     path = root / "report.md"
     path.write_text("\n".join(lines))
     return path
-
-
-def lam_text(cfg) -> str:
-    """How the report names ARFM's lambda: the number, or auto with its target."""
-    if cfg.lam == "auto":
-        return f"auto (calibrated to an ESS fraction of {cfg.target_ess:g})"
-    return f"{cfg.lam:g}"
 
 
 def _ranking_lines(labels: dict) -> list[str]:

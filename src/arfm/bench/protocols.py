@@ -26,6 +26,7 @@ from arfm.bench import ablation, stages
 from arfm.bench.report import (
     grid_table,
     markdown_table,
+    mean_diagnostic,
     method_label,
     noise_label,
     plot_sr_vs_noise,
@@ -37,7 +38,7 @@ from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
 from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
-from arfm.objectives.registry import METHOD_NAMES
+from arfm.objectives.registry import METHOD_NAMES, check_methods
 
 PROTOCOLS = ("multitask", "perturbation", "ablation")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
@@ -116,12 +117,7 @@ class BenchConfig:
             )
         if not self.seeds:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
-        unknown = [m for m in self.methods if m not in METHOD_NAMES]
-        if unknown or not self.methods:
-            raise ValueError(
-                f"--methods: {', '.join(unknown) or 'none given'}; the methods are "
-                f"{', '.join(METHOD_NAMES)}"
-            )
+        check_methods(self.methods)
 
     @property
     def noise(self) -> tuple[float, ...]:
@@ -428,9 +424,21 @@ def gap_table(gaps: dict) -> str:
     )
 
 
+def run_summaries(cfg: BenchConfig, suite: str) -> dict[str, list[dict]]:
+    """name -> the training summaries of its seeds that have one (:func:`summarise_run`)."""
+    root = Path(cfg.out)
+    out: dict[str, list[dict]] = {}
+    for name in cfg.names:
+        found = (
+            summarise_run(run_dir(root, suite, name, seed), summary_path(root, suite, name, seed))
+            for seed in cfg.seeds
+        )
+        out[name] = [s for s in found if s is not None]
+    return out
+
+
 def diagnostics_table(cfg: BenchConfig) -> str:
     """Training diagnostics per method and suite (means over seeds of the runs' summaries)."""
-    root = Path(cfg.out)
     labels = {
         "train/loss_mean": "flow loss",
         "train/alpha": "alpha*",
@@ -439,20 +447,13 @@ def diagnostics_table(cfg: BenchConfig) -> str:
     }
     rows = []
     for suite in cfg.suites:
+        summaries = run_summaries(cfg, suite)
         for method in cfg.names:
-            found = []
-            for seed in cfg.seeds:
-                run = run_dir(root, suite, method, seed)
-                summary = summarise_run(run, summary_path(root, suite, method, seed))
-                if summary is not None:
-                    found.append(summary["means"])
-            if not found:
+            if not summaries[method]:
                 continue
-            cells = []
-            for key in labels:
-                vals = [m[key] for m in found if key in m]
-                cells.append(f"{sum(vals) / len(vals):.3g}" if vals else "–")
-            rows.append([suite, method_label(method), str(len(found)), *cells])
+            means = [mean_diagnostic(summaries, method, key) for key in labels]
+            cells = ["–" if m is None else f"{m:.3g}" for m in means]
+            rows.append([suite, method_label(method), str(len(summaries[method])), *cells])
     if not rows:
         return ""
     return (
@@ -465,18 +466,7 @@ def ablation_tables(cfg: BenchConfig, results: dict) -> str:
     """The ablation's table and plots (arfm.bench.ablation), for its one suite."""
     root = Path(cfg.out)
     suite = cfg.suites[0]
-    summaries = {
-        name: [
-            s
-            for seed in cfg.seeds
-            if (
-                s := summarise_run(
-                    run_dir(root, suite, name, seed), summary_path(root, suite, name, seed)
-                )
-            )
-        ]
-        for name in cfg.names
-    }
+    summaries = run_summaries(cfg, suite)
     base = pipeline_config(cfg, suite, cfg.seeds[0])
     head = (
         f"# arfm bench: ablation, preset {cfg.preset}, suite {suite}, seeds "

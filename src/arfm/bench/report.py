@@ -71,6 +71,13 @@ def pool_seeds(per_seed: Sequence[Sequence[Mapping]]) -> Cell:
     )
 
 
+def mean_diagnostic(summaries: Mapping, name: str, key: str) -> float | None:
+    """The mean over seeds of one training diagnostic of a run unit, from its training
+    summaries (``means``); None where no seed logged it."""
+    vals = [s["means"][key] for s in summaries.get(name, []) if key in s["means"]]
+    return sum(vals) / len(vals) if vals else None
+
+
 def method_label(method: str) -> str:
     """How a method is named in tables and plots: the oracle reference says that it is one."""
     return "fm_oracle (oracle filter)" if method == "fm_oracle" else method

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 from arfm.io import atomic_write_json
-from arfm.objectives.registry import METHOD_NAMES
+from arfm.objectives.registry import METHOD_NAMES, check_methods
 
 
 @dataclass(frozen=True)
@@ -60,16 +60,19 @@ class PipelineConfig:
     """Show progress bars."""
 
     def __post_init__(self) -> None:
-        unknown = [m for m in self.methods if m not in METHOD_NAMES]
-        if unknown or not self.methods:
-            raise ValueError(
-                f"methods must be a non-empty subset of {METHOD_NAMES}, got {self.methods}"
-            )
+        check_methods(self.methods, "methods")
         if any(not 0 <= s <= 1 for s in self.noise) or not self.noise:
             raise ValueError(f"noise must be sigmas in [0, 1], got {self.noise}")
         for name in ("episodes_per_task", "steps", "eval_episodes_per_task", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+def lam_text(cfg: PipelineConfig) -> str:
+    """How reports name ARFM's lambda: the number, or auto with its target."""
+    if cfg.lam == "auto":
+        return f"auto (calibrated to an ESS fraction of {cfg.target_ess:g})"
+    return f"{cfg.lam:g}"
 
 
 def say(msg: str) -> None:

@@ -85,6 +85,8 @@ class AlphaSolution(NamedTuple):
     sigma_r: torch.Tensor
     sigma_l2: torch.Tensor
     iterations: torch.Tensor
+    lam: torch.Tensor
+    """The lambda used: the configured one, or lam auto's calibrated value."""
 
 
 def compute_dtype(*tensors: torch.Tensor) -> torch.dtype:
@@ -246,7 +248,8 @@ def solve_alpha_from_moments(
         alpha = torch.where(f_ends[1] <= 0, config.alpha_max, alpha)
     alpha = torch.where(has_variance, alpha, config.alpha_max)
     alpha = torch.where(has_signal, alpha, config.alpha_min)
-    return AlphaSolution(alpha, sigma_r, sigma_l2, iterations)
+    lam = lam.to(alpha) if isinstance(lam, torch.Tensor) else torch.full_like(alpha, lam)
+    return AlphaSolution(alpha, sigma_r, sigma_l2, iterations, lam)
 
 
 def solve_alpha_full(
@@ -255,12 +258,24 @@ def solve_alpha_full(
     config: AlphaSolverConfig | None = None,
     *,
     check_finite: bool = True,
+    calibrator=None,
 ) -> AlphaSolution:
-    """alpha* with the statistics behind it, for per-sample advantages and losses of shape [B]."""
+    """alpha* with the statistics behind it, for per-sample advantages and losses of shape [B].
+
+    With ``lam="auto"``, ``calibrator`` (a :class:`arfm.core.lam_auto.LamCalibrator`) holds the
+    running statistics that set lambda; this batch updates them before alpha* is solved.
+    """
     config = config or AlphaSolverConfig()
     check_batch(check_finite=check_finite, advantages=advantages, losses=losses)
     sigma_r2, sigma_l2 = batch_moments(advantages, losses)
-    return solve_alpha_from_moments(sigma_r2, sigma_l2, config)
+    lam = None
+    if config.lam == LAM_AUTO:
+        if calibrator is None:
+            raise ValueError(
+                "lam='auto' needs a LamCalibrator (arfm.core.lam_auto) to hold its state"
+            )
+        lam = calibrator(torch.sqrt(sigma_r2), sigma_l2)
+    return solve_alpha_from_moments(sigma_r2, sigma_l2, config, lam)
 
 
 def solve_alpha(

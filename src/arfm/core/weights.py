@@ -17,12 +17,11 @@ import torch
 from arfm.core import _dist
 from arfm.core.alpha import (
     AlphaSolverConfig,
-    batch_moments,
     check_batch,
     compute_dtype,
-    solve_alpha_from_moments,
+    solve_alpha_full,
 )
-from arfm.core.lam_auto import LAM_AUTO, LamCalibrator
+from arfm.core.lam_auto import LamCalibrator
 
 
 def uniform_weights(losses: torch.Tensor) -> torch.Tensor:
@@ -88,24 +87,15 @@ def arfm_weights(
     ``check_finite=False``), so logging decides when to pay for a sync.
     """
     config = AlphaSolverConfig(**solver_kwargs)
-    check_batch(check_finite=check_finite, advantages=advantages, losses=losses)
-    sigma_r2, sigma_l2 = batch_moments(advantages, losses)
-    lam = None
-    if config.lam == LAM_AUTO:
-        if calibrator is None:
-            raise ValueError(
-                "lam='auto' needs a LamCalibrator (arfm.core.lam_auto) to hold its state"
-            )
-        lam = calibrator(torch.sqrt(sigma_r2), sigma_l2)
-    solution = solve_alpha_from_moments(sigma_r2, sigma_l2, config, lam)
+    solution = solve_alpha_full(
+        advantages, losses, config, check_finite=check_finite, calibrator=calibrator
+    )
     r = advantages.detach().to(solution.alpha.dtype)
     energy = torch.exp(r) if paper_exp_energy else r
     weights = softmax_weights(solution.alpha * energy)
     stats = {
         "alpha": solution.alpha,
-        "lam": torch.full_like(solution.alpha, config.lam)
-        if lam is None
-        else lam.to(solution.alpha),
+        "lam": solution.lam,
         "sigma_r": solution.sigma_r,
         "sigma_l2": solution.sigma_l2,
         "signal": solution.alpha * solution.sigma_r,

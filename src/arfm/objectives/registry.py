@@ -82,6 +82,15 @@ PLUGIN_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.plugi
 LEROBOT_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.lerobot)
 
 
+def check_methods(names, option: str = "--methods") -> None:
+    """Raise ValueError unless ``names`` is a non-empty list of registered methods."""
+    unknown = [m for m in names if m not in METHODS]
+    if unknown or not names:
+        raise ValueError(
+            f"{option}: {', '.join(unknown) or 'none given'}; the methods are {', '.join(METHODS)}"
+        )
+
+
 def get_method(name: str) -> MethodSpec:
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; the methods are {', '.join(METHODS)}")

@@ -149,19 +149,16 @@ class Trainer:
     def _setup(self, config: TrainConfig, resume: bool) -> None:
         from accelerate import Accelerator
 
-        resume_ckpt = None
-        if resume:
-            resume_ckpt, config = self._resume_config(config)
+        resume_ckpt, resume_state = None, {}
+        if resume:  # the checkpoint's training state is read once, here
+            resume_ckpt, resume_state, config = self._resume_config(config)
         elif (self.out / ckpt_io.CHECKPOINTS / ckpt_io.LAST).exists():
             raise TrainingError(
                 f"{self.out} already holds a run: pass --resume to continue it, or choose "
                 "another --out"
             )
         self.config = config
-        saved_threads = None
-        if resume_ckpt is not None:
-            saved_threads = ckpt_io.load_training_state(resume_ckpt).get("threads")
-        self.threads = configure_threads(config.run.threads or saved_threads)
+        self.threads = configure_threads(config.run.threads or resume_state.get("threads"))
         check_dataset(config)
         from arfm.data.labels import dataset_fingerprint
 
@@ -237,7 +234,7 @@ class Trainer:
             )
         self._prefetch, self._pending = None, {}
         if resume_ckpt is not None:
-            self._load_state(resume_ckpt)
+            self._load_state(resume_ckpt, resume_state)
 
     # ------------------------------------------------------------------ set-up helpers
     def _resume_config(self, config: TrainConfig):
@@ -247,6 +244,7 @@ class Trainer:
         except FileNotFoundError as err:
             raise TrainingError(f"--resume: {err}") from err
         saved = ckpt_io.load_config(saved_path)
+        state = ckpt_io.load_training_state(ckpt)
         at = ckpt_io.checkpoint_step(ckpt)
         if config.run.steps < at:
             raise TrainingError(
@@ -259,7 +257,7 @@ class Trainer:
             config.run, steps=saved.run.steps, out=saved.run.out, threads=saved.run.threads
         )
         mine = dataclasses.replace(config, run=run)
-        if self._same_dataset(mine.data.dataset, saved.data.dataset, ckpt):
+        if self._same_dataset(mine.data.dataset, saved.data.dataset, state):
             mine = dataclasses.replace(
                 mine, data=dataclasses.replace(mine.data, dataset=saved.data.dataset)
             )
@@ -272,14 +270,14 @@ class Trainer:
                 f"--resume: {'; '.join(diffs)} differ from the run in {self.out}; only --steps "
                 f"may change (its configuration is in {saved_path})"
             )
-        return ckpt, config
+        return ckpt, state, config
 
     @staticmethod
-    def _same_dataset(mine: str, saved: str, ckpt: Path) -> bool:
+    def _same_dataset(mine: str, saved: str, state: dict) -> bool:
         """The same folder (however it is spelled), or a moved copy of the same data."""
         if Path(mine).resolve() == Path(saved).resolve():
             return True
-        recorded = ckpt_io.load_training_state(ckpt).get("dataset_fingerprint")
+        recorded = state.get("dataset_fingerprint")
         if recorded is None or not (Path(mine) / "meta" / "info.json").is_file():
             return False
         from arfm.data.labels import dataset_fingerprint
@@ -302,10 +300,9 @@ class Trainer:
             if size != p.image_size:
                 raise TrainingError(f"{cam} images are {size} px, set --policy.image_size {size}")
 
-    def _load_state(self, ckpt: Path) -> None:
+    def _load_state(self, ckpt: Path, state: dict) -> None:
         from safetensors.torch import load_file
 
-        state = ckpt_io.load_training_state(ckpt)
         self.accelerator.unwrap_model(self.policy).load_weights(ckpt)
         self.optimizer.load_state_dict(state["optimizer"])
         if self.objective_state is not None:
