@@ -63,7 +63,7 @@ _SUBCOMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Ru
     ),
     "train": ("train a flow policy with fm, rwr, arfm or reinbot", *_lazy("arfm.train.cli")),
     "bench": (
-        "the paper's multi-task and perturbation experiments",
+        "the paper's experiments: multi-task, perturbation, few-shot, continual, ablation",
         *_lazy("arfm.bench.protocols"),
     ),
     "label": (

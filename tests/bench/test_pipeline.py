@@ -76,7 +76,7 @@ def test_bench_skips_finished_runs_and_dry_run_reports_them(tmp_path, capsys):
 
     next((tmp_path / "b" / "eval" / "tiny" / "fm").rglob("noise*.json")).unlink()
     text = write_tables(cfg, None).read_text()
-    assert "Partial run**: evaluations missing for 1 (suite, method, seed) unit(s)" in text
+    assert "Partial run**: evaluations missing for 1 unit(s)" in text
     assert "tiny fm seed 0." in text
     assert "Wall time" not in text
     # Each run leaves a summary of its training log beside its evaluations, and the tables show it.

@@ -37,12 +37,18 @@ def test_profile_selection_keeps_exactly_the_recorded_profiles(profiled):
 
 
 def test_profiles_combine_with_tasks_and_k(profiled):
+    # The profile filter applies to the first k of the task (the builder's order per task:
+    # clean, noisy, very_noisy, clean, ...): the oracle sees the same k as everyone.
     store = FrameStore(
-        profiled, KEYS, 4, Selection(("open the drawer",), 1, ("very_noisy",)), progress=False
+        profiled, KEYS, 4, Selection(("open the drawer",), 3, ("very_noisy",)), progress=False
     )
     recorded = _recorded(profiled)
     (ep,) = store.episodes
     assert recorded[ep] == "very_noisy" and set(store.task_index.tolist()) == {1}
+    both = FrameStore(profiled, KEYS, 4, Selection((), 4, ("clean",)), progress=False)
+    assert [recorded[e] for e in both.episodes] == ["clean"] * 4  # 2 of the first 4 per task
+    with pytest.raises(ValueError, match="very_noisy among their first 2 for the tasks"):
+        FrameStore(profiled, KEYS, 4, Selection((), 2, ("very_noisy",)), progress=False)
 
 
 def test_unknown_profile_and_empty_task_are_refused(profiled):

@@ -254,3 +254,30 @@ def test_frames_decoded_by_batch_train_exactly_like_frames_in_memory(camera_data
         str(tmp_path / "streamed" / "checkpoints" / "step_00000004" / "model.safetensors")
     )
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_init_from_starts_from_the_runs_ema_weights_and_refuses_another_architecture(
+    labelled_dataset, tmp_path
+):
+    first = tiny_config(labelled_dataset, tmp_path / "a", steps=6)
+    first = dataclasses.replace(first, optim=dataclasses.replace(first.optim, ema_decay=0.9))
+    Trainer(first, progress=False).fit()
+    ema = load_file(str(resolve_checkpoint(tmp_path / "a") / "ema.safetensors"))
+    raw = _weights(tmp_path / "a")
+    assert any(not torch.equal(ema[k], raw[k]) for k in ema)  # the two differ
+    second = tiny_config(labelled_dataset, tmp_path / "b", steps=6, init_from=str(tmp_path / "a"))
+    trainer = Trainer(second, progress=False)
+    start = {k: v.detach() for k, v in trainer.policy.state_dict().items()}
+    trainer.close()
+    # Same data, so the normaliser set from it equals the loaded one: every tensor is the EMA's.
+    assert start.keys() == ema.keys() and all(torch.equal(start[k], ema[k]) for k in ema)
+    fresh = Trainer(tiny_config(labelled_dataset, tmp_path / "c", steps=6), progress=False)
+    assert any(not torch.equal(fresh.policy.state_dict()[k], ema[k]) for k in ema)
+    fresh.close()
+    wider = dataclasses.replace(
+        second,
+        policy=dataclasses.replace(second.policy, width=second.policy.width * 2),
+        run=dataclasses.replace(second.run, out=str(tmp_path / "d")),
+    )
+    with pytest.raises(TrainingError, match="configuration differs from this run's"):
+        Trainer(wider, progress=False)

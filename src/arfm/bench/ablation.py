@@ -41,6 +41,9 @@ class Arm:
     grid: str = ""
     """lambda, auto or iters (which plot the point belongs to); empty for the references."""
 
+    def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
+        return arm_config(base, self)
+
 
 def arms() -> list[Arm]:
     out = [Arm("fm", "fm"), Arm("rwr", "rwr")]

@@ -1,4 +1,6 @@
-"""`arfm bench`: the paper's multi-task and action-perturbation experiments (docs/benchmark.md).
+"""`arfm bench`: the paper's experiments (docs/benchmark.md): multi-task, action perturbation,
+few-shot (:mod:`arfm.bench.fewshot`), continual learning (:mod:`arfm.bench.continual`) and the
+lambda / M ablation (:mod:`arfm.bench.ablation`).
 
 For every suite of a bench preset: one quality-diverse dataset (collected and labelled once);
 for every (method, training seed): one pi0_mini run on it (reinbot: pi0_mini's ReinboT variant);
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.bench import ablation, stages
+from arfm.bench import ablation, continual, fewshot, stages
 from arfm.bench.report import (
     grid_table,
     markdown_table,
@@ -40,7 +42,7 @@ from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHOD_NAMES, check_methods
 
-PROTOCOLS = ("multitask", "perturbation", "ablation")
+PROTOCOLS = ("multitask", "perturbation", "fewshot", "continual", "ablation")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
 
 
@@ -64,11 +66,31 @@ class BenchPreset:
     """Evaluation episodes per task and noise level."""
     tasks: tuple[str, ...] = ()
     """Restrict every suite to these tasks (empty: all)."""
+    suite_tasks: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    """Restrict these suites to these tasks (over ``tasks``)."""
+    fewshot_suite: str = "long"
+    """The suite of the few-shot protocol (the paper: its long-horizon suite)."""
+    fewshot_k: tuple[int, ...] = (10, 20, 30)
+    """Demonstrations per task of the few-shot protocol."""
+    continual: tuple[str, ...] = continual.SEQUENCES
+    """Stage sequences of the continual protocol."""
 
 
 BENCH_PRESETS: dict[str, BenchPreset] = {
     # For tests: seconds.
-    "ci": BenchPreset(("tiny",), 3, 32, "tiny", 6, 1.0, 2),
+    "ci": BenchPreset(
+        ("tiny",),
+        3,
+        32,
+        "tiny",
+        6,
+        1.0,
+        2,
+        fewshot_suite="tiny",
+        fewshot_k=(1, 2),
+        continual=("G2>G1+O1",),
+        suite_tasks={"goal": ("door-unlock-v3",), "object": ("coffee-push-v3",)},
+    ),
     # The demo's four goal tasks at the demo's scale, for several seeds.
     "state-goal4": BenchPreset(
         ("goal",),
@@ -94,19 +116,30 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
 }
 
 
+def default_methods(protocol: str) -> tuple[str, ...]:
+    """Every method; for the continual protocol all but the oracle filter, which is undefined
+    where a stage's first k demonstrations of a task hold no clean or pauses episode (k = 2, 5)."""
+    if protocol == "continual":
+        return tuple(m for m in METHOD_NAMES if m != "fm_oracle")
+    return METHOD_NAMES
+
+
 @dataclass(frozen=True)
 class BenchConfig:
     protocol: str
     preset: str
     seeds: tuple[int, ...]
     out: str
-    methods: tuple[str, ...] = METHOD_NAMES
+    methods: tuple[str, ...] = ()
+    """Methods to compare (empty: the protocol's default, :func:`default_methods`)."""
     workers: int = 2
     progress: bool = True
     lam: float | str | None = None
     """ARFM's lambda instead of the preset's (a number or auto)."""
     target_ess: float = 0.8
     """lam auto: the ESS fraction an average batch gets."""
+    sequences: tuple[str, ...] = ()
+    """continual: stage sequences instead of the preset's (e.g. L30>L15+G15)."""
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -117,25 +150,49 @@ class BenchConfig:
             )
         if not self.seeds:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
+        if not self.methods:
+            object.__setattr__(self, "methods", default_methods(self.protocol))
         check_methods(self.methods)
+        if self.sequences and self.protocol != "continual":
+            raise ValueError("--sequences is an option of --protocol continual")
+        for seq in self.stage_sequences if self.protocol == "continual" else ():
+            continual.parse_sequence(seq)
+
+    @property
+    def stage_sequences(self) -> tuple[str, ...]:
+        """continual: the stage sequences of the run (--sequences, else the preset's)."""
+        return self.sequences or BENCH_PRESETS[self.preset].continual
 
     @property
     def noise(self) -> tuple[float, ...]:
         if self.protocol == "ablation":
             return ablation.NOISE
+        if self.protocol == "fewshot":
+            return fewshot.NOISE
+        if self.protocol == "continual":
+            return (continual.NOISE,)
         return (0.0,) if self.protocol == "multitask" else (0.0, *PERTURBATION_NOISE)
 
     @property
     def suites(self) -> tuple[str, ...]:
-        """The suites of the run: the preset's (the ablation: its first)."""
-        suites = BENCH_PRESETS[self.preset].suites
-        return suites[:1] if self.protocol == "ablation" else suites
+        """The suites of the run: the preset's (the ablation: its first; few-shot: the preset's
+        few-shot suite; continual: those its sequences use)."""
+        p = BENCH_PRESETS[self.preset]
+        if self.protocol == "fewshot":
+            return (p.fewshot_suite,)
+        if self.protocol == "continual":
+            return tuple(continual.demands(self.stage_sequences))
+        return p.suites[:1] if self.protocol == "ablation" else p.suites
 
     @property
-    def units(self) -> list[tuple[str, str, ablation.Arm | None]]:
-        """(name of the run folder, method, ablation arm or None): what is trained per seed."""
+    def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | None]]:
+        """(name of the run folder, method, arm or None): what is trained per seed and suite
+        (an arm sets its own pipeline options: ``arm.configure(base)``)."""
         if self.protocol == "ablation":
             return [(a.name, a.method, a) for a in ablation.arms()]
+        if self.protocol == "fewshot":
+            ks = BENCH_PRESETS[self.preset].fewshot_k
+            return [(a.name, a.method, a) for a in fewshot.shots(self.methods, ks)]
         return [(m, m, None) for m in self.methods]
 
     @property
@@ -149,8 +206,9 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
     return stages.PipelineConfig(
         out=cfg.out,
         suite=suite,
-        tasks=p.tasks,
-        episodes_per_task=p.episodes_per_task,
+        tasks=p.suite_tasks.get(suite, p.tasks),
+        # few-shot: the largest k (the first k of a task are its k demonstrations)
+        episodes_per_task=max(p.fewshot_k) if cfg.protocol == "fewshot" else p.episodes_per_task,
         image_size=p.image_size,
         preset=p.train_preset,
         steps=p.steps,
@@ -165,14 +223,30 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
     )
 
 
+def continual_spec(cfg: BenchConfig) -> continual.Spec:
+    return continual.Spec(
+        root=Path(cfg.out),
+        sequences=cfg.stage_sequences,
+        methods=cfg.methods,
+        seeds=cfg.seeds,
+        base=lambda suite, seed: pipeline_config(cfg, suite, seed),
+    )
+
+
 def plan(cfg: BenchConfig) -> list[dict]:
     """Every unit of work with its output file and whether it is done."""
+    if cfg.protocol == "continual":
+        return continual.plan(continual_spec(cfg))
     root = Path(cfg.out)
     items = []
     for suite in cfg.suites:
         data = root / "data" / suite
-        items.append({"what": f"collect {suite}", "done": (data / COLLECTION_FILE).is_file()})
-        items.append({"what": f"label {suite}", "done": (data / LABELS_FILE).is_file()})
+        needed = not suite_evaluated(cfg, suite)  # finished suites need no data (results/ copies)
+        collected = (data / COLLECTION_FILE).is_file() or not needed
+        items.append({"what": f"collect {suite}", "done": collected})
+        items.append(
+            {"what": f"label {suite}", "done": (data / LABELS_FILE).is_file() or not needed}
+        )
         for method in cfg.names:
             for seed in cfg.seeds:
                 run = run_dir(root, suite, method, seed)
@@ -194,6 +268,17 @@ def plan(cfg: BenchConfig) -> list[dict]:
                         }
                     )
     return items
+
+
+def suite_evaluated(cfg: BenchConfig, suite: str) -> bool:
+    """Whether every (unit, seed, noise) of the suite has its evaluation JSON."""
+    root = Path(cfg.out)
+    return all(
+        eval_path(root, suite, name, seed, sigma).is_file()
+        for name in cfg.names
+        for seed in cfg.seeds
+        for sigma in cfg.noise
+    )
 
 
 def run_dir(root: Path, suite: str, method: str, seed: int) -> Path:
@@ -244,13 +329,15 @@ def _trained(run: Path, steps: int) -> bool:
 def check_bench(cfg: BenchConfig) -> None:
     """Every stage configuration of the run, built before any work (stages.check_pipeline)."""
     root = Path(cfg.out)
+    if cfg.protocol == "continual":
+        return continual.check(continual_spec(cfg))
     for suite in cfg.suites:
         for seed in cfg.seeds:
             base = pipeline_config(cfg, suite, seed)
             stages.check_pipeline(base, root)
             for _, _, arm in cfg.units:
                 if arm is not None:
-                    stages.train_config(ablation.arm_config(base, arm), root, arm.method, root)
+                    stages.train_config(arm.configure(base), root, arm.method, root)
 
 
 def run_bench(cfg: BenchConfig) -> Path:
@@ -261,7 +348,13 @@ def run_bench(cfg: BenchConfig) -> Path:
     check_bench(cfg)
     root = Path(cfg.out)
     check_writable(root, "the bench's outputs")
+    if cfg.protocol == "continual":
+        continual.run(continual_spec(cfg))
+        return write_tables(cfg, time.perf_counter() - started)
     for suite in cfg.suites:
+        if suite_evaluated(cfg, suite):
+            stages.say(f"{suite}: every evaluation is there, nothing to collect or train")
+            continue
         data = root / "data" / suite
         base = pipeline_config(cfg, suite, cfg.seeds[0])
         stages.stage_collect(dataclasses.replace(base, seed=0), data)
@@ -270,7 +363,7 @@ def run_bench(cfg: BenchConfig) -> Path:
             for seed in cfg.seeds:
                 dc = pipeline_config(cfg, suite, seed)
                 if arm is not None:
-                    dc = ablation.arm_config(dc, arm)
+                    dc = arm.configure(dc)
                 run = run_dir(root, suite, name, seed)
                 paths = {s: eval_path(root, suite, name, seed, s) for s in cfg.noise}
                 if all(p.is_file() for p in paths.values()):
@@ -468,11 +561,10 @@ def ablation_tables(cfg: BenchConfig, results: dict) -> str:
     suite = cfg.suites[0]
     summaries = run_summaries(cfg, suite)
     base = pipeline_config(cfg, suite, cfg.seeds[0])
-    head = (
-        f"# arfm bench: ablation, preset {cfg.preset}, suite {suite}, seeds "
-        f"{', '.join(map(str, cfg.seeds))}\n\n"
-    )
-    lines = [head, ablation.ablation_table(base, results[suite], summaries)]
+    lines = [
+        head(cfg) + f"Suite {suite}.\n\n",
+        ablation.ablation_table(base, results[suite], summaries),
+    ]
     for grid in ("lambda", "iters"):
         path = ablation.plot_ablation(
             root / f"ablation_{grid}.png", results[suite], summaries, grid
@@ -482,29 +574,79 @@ def ablation_tables(cfg: BenchConfig, results: dict) -> str:
     return "\n".join(lines)
 
 
+def head(cfg: BenchConfig) -> str:
+    return (
+        f"# arfm bench: {cfg.protocol}, preset {cfg.preset}, seeds "
+        f"{', '.join(map(str, cfg.seeds))}\n\n"
+    )
+
+
+def fewshot_report(cfg: BenchConfig, results: dict) -> str:
+    """The few-shot tables and the plot of SR against k (arfm.bench.fewshot)."""
+    suite = cfg.suites[0]
+    ks = BENCH_PRESETS[cfg.preset].fewshot_k
+    text = head(cfg) + fewshot.fewshot_tables(results[suite], cfg.methods, ks, suite)
+    path = fewshot.plot_fewshot(
+        Path(cfg.out) / "fewshot.png", results[suite], cfg.methods, ks, suite
+    )
+    if path is not None:
+        text += f"\n\n![SR against k]({path.name})\n"
+    return text + diagnostics_table(cfg)
+
+
+def continual_report(cfg: BenchConfig) -> tuple[str, list[str], dict]:
+    """The continual tables and plots (arfm.bench.continual), what is missing, the pooled SRs."""
+    spec = continual_spec(cfg)
+    results = continual.load(spec)
+    text = head(cfg) + continual.tables(spec, results)
+    for seq in spec.sequences:
+        name = f"continual_{continual.folder(seq)}.png"
+        if continual.plot(Path(cfg.out) / name, spec, results, seq) is not None:
+            text += f"\n![{seq}]({name})\n"
+    pooled = {
+        seq: {
+            m: {
+                f"stage{i + 1}": {
+                    suite: dataclasses.asdict(pool(list(found.values())))
+                    for suite, found in by_suite.items()
+                }
+                for i, by_suite in by_stage.items()
+            }
+            for m, by_stage in by_m.items()
+        }
+        for seq, by_m in results.items()
+    }
+    return text, continual.missing(spec), pooled
+
+
 def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
     root = Path(cfg.out)
-    results = load_results(cfg)
-    if cfg.protocol == "ablation":
-        text = ablation_tables(cfg, results)
+    if cfg.protocol == "continual":
+        text, missing, summary = continual_report(cfg)
     else:
-        text = tables(cfg, results) + diagnostics_table(cfg)
-    missing = missing_results(cfg)
+        results = load_results(cfg)
+        if cfg.protocol == "ablation":
+            text = ablation_tables(cfg, results)
+        elif cfg.protocol == "fewshot":
+            text = fewshot_report(cfg, results)
+        else:
+            text = tables(cfg, results) + diagnostics_table(cfg)
+        missing = missing_results(cfg)
+        summary = {
+            suite: {
+                m: {n: dataclasses.asdict(pool(list(rs.values()))) for n, rs in by_n.items()}
+                for m, by_n in by_m.items()
+            }
+            for suite, by_m in results.items()
+        }
     if missing:
         text += (
-            f"\n**Partial run**: evaluations missing for {len(missing)} (suite, method, seed) "
-            "unit(s); their cells pool the seeds that have one: " + "; ".join(missing) + ".\n"
+            f"\n**Partial run**: evaluations missing for {len(missing)} unit(s); their cells "
+            "pool the seeds that have one: " + "; ".join(missing) + ".\n"
         )
     if seconds is not None:
         text += f"\nWall time of this invocation: {seconds / 60:.1f} min.\n"
     atomic_write_text(root / "tables.md", text)
-    summary = {
-        suite: {
-            m: {n: dataclasses.asdict(pool(list(rs.values()))) for n, rs in by_n.items()}
-            for m, by_n in by_m.items()
-        }
-        for suite, by_m in results.items()
-    }
     atomic_write_json(root / "results.json", {"config": cfg_io.to_dict(cfg), "pooled": summary})
     if cfg.protocol == "perturbation":
         for suite, by_m in results.items():
@@ -527,8 +669,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
     parser.add_argument(
         "--methods",
-        default=",".join(METHOD_NAMES),
-        help="methods, comma-separated (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations)",
+        default="",
+        help=f"methods, comma-separated (default: {','.join(METHOD_NAMES)}; continual: all but "
+        "fm_oracle); fm_oracle: the oracle reference, fm on the clean and pauses demonstrations",
     )
     parser.add_argument("--out", default="runs/bench", help="output folder (resumable)")
     parser.add_argument(
@@ -539,6 +682,11 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--target_ess", type=float, default=0.8,
         help="--lam auto: the ESS fraction of softmax(alpha R) that an average batch gets",
+    )  # fmt: skip
+    parser.add_argument(
+        "--sequences", default="",
+        help="continual: stage sequences instead of the preset's, comma-separated, e.g. "
+        "'L30>L15+G15,L10>L5+G5>L2+G2+O2' (suite letters L, G, O; demonstrations per task)",
     )  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="simulation/labelling processes")
     parser.add_argument(
@@ -576,6 +724,7 @@ def run(args) -> int:
             progress=not args.no_progress,
             lam=args.lam,
             target_ess=args.target_ess,
+            sequences=tuple(q.strip() for q in args.sequences.split(",") if q.strip()),
         )
         if args.dry_run:
             check_bench(cfg)

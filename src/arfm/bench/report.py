@@ -131,8 +131,14 @@ def noise_label(sigma: str | float) -> str:
     return f"σ = {float(sigma):g}"
 
 
-def plot_sr_vs_noise(path: Path, cells: Mapping[str, Mapping[str, Cell]], title: str) -> Path:
-    """SR (with 95% intervals) against action-noise sigma, one line per method."""
+def plot_sr_vs_noise(
+    path: Path,
+    cells: Mapping[str, Mapping[str, Cell]],
+    title: str,
+    xlabel: str = "action noise σ",
+) -> Path:
+    """SR (with 95% intervals) against action-noise sigma (or another number: ``xlabel``), one
+    line per method."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -154,7 +160,7 @@ def plot_sr_vs_noise(path: Path, cells: Mapping[str, Mapping[str, Cell]], title:
             color=f"C{i}",
             linestyle=method_style(method),
         )
-    ax.set_xlabel("action noise σ")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-2, 102)
     ax.set_title(title)

@@ -52,6 +52,10 @@ class PipelineConfig:
     """Action-noise sigmas of the evaluation."""
     eval_episodes_per_task: int = 20
     """Evaluation episodes per task and noise level (fixed seeded initial states)."""
+    train_episodes_per_task: int | None = None
+    """k: train on the first k episodes of each task of the dataset (few-shot; none = all)."""
+    init_from: str = ""
+    """Fine-tune from this run's weights instead of starting from scratch (continual stages)."""
     seed: int = 0
     """Seed of collection, training and evaluation."""
     workers: int = 2
@@ -164,10 +168,14 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
         optim = dataclasses.replace(optim, decay_steps=cfg.steps)
     return dataclasses.replace(
         base,
-        data=dataclasses.replace(base.data, dataset=str(data)),
+        data=dataclasses.replace(
+            base.data, dataset=str(data), episodes_per_task=cfg.train_episodes_per_task
+        ),
         objective=objective,
         optim=optim,
-        run=dataclasses.replace(base.run, steps=cfg.steps, seed=cfg.seed, out=str(out)),
+        run=dataclasses.replace(
+            base.run, steps=cfg.steps, seed=cfg.seed, out=str(out), init_from=cfg.init_from
+        ),
     )
 
 

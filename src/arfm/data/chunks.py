@@ -12,7 +12,8 @@ Selections for the protocols: a subset of tasks (by instruction or task index), 
 some recorded corruption profiles only (the oracle reference ``fm_oracle`` trains on the
 ``clean`` and ``pauses`` demonstrations: it knows what no real user knows), and the first k
 episodes of each task (in episode order: the collector rotates corruption profiles, so the first
-k episodes of a task already mix qualities).
+k episodes of a task already mix qualities). With both, the profile filter applies to the first k
+(the oracle filters the same k demonstrations the other methods train on).
 """
 
 from __future__ import annotations
@@ -111,25 +112,34 @@ def select_episodes(
             raise ValueError(
                 f"unknown corruption profiles {unknown}; the dataset's: {sorted(known)}"
             )
-    kept, count = [], {}
+    # The first k of each task, then (the oracle filter) those of the wanted profiles: the
+    # filter sees the same k demonstrations as every other method.
+    kept, count, oracle = [], {}, {}
     for ep in meta.episodes:
         task = ep_task[ep.episode_index]
         if wanted is not None and task not in wanted:
-            continue
-        if profile_of is not None and profile_of[ep.episode_index] not in sel.profiles:
             continue
         n = count.get(task, 0)
         if sel.episodes_per_task is not None and n >= sel.episodes_per_task:
             continue
         count[task] = n + 1
+        if profile_of is not None and profile_of[ep.episode_index] not in sel.profiles:
+            continue
+        oracle[task] = oracle.get(task, 0) + 1
         kept.append(ep.episode_index)
     if profile_of is not None:
         tasks = wanted if wanted is not None else set(ep_task.values())
-        empty = sorted(meta.tasks[t] for t in tasks if t not in count)
+        empty = sorted(meta.tasks[t] for t in tasks if t not in oracle)
         if empty:
+            among = (
+                f" among their first {sel.episodes_per_task}"
+                if sel.episodes_per_task is not None
+                else ""
+            )
             raise ValueError(
-                f"no episode of profile {', '.join(sel.profiles)} for the tasks {empty}: "
+                f"no episode of profile {', '.join(sel.profiles)}{among} for the tasks {empty}: "
                 "collect more episodes per task"
+                + (" or take a larger k" if sel.episodes_per_task is not None else "")
             )
     if sel.episodes_per_task is not None:
         short = {meta.tasks[t]: n for t, n in count.items() if n < sel.episodes_per_task}

@@ -135,6 +135,8 @@ class RunConfig:
     """Seed of the initial weights, the batch order, the noise and the flow times."""
     out: str = ""
     """Output folder (logs, checkpoints); default runs/<preset>-<method>-seed<seed>."""
+    init_from: str = ""
+    """Start from the weights of this pi0_mini run (its folder, or one of its checkpoints; its EMA weights where it kept them, the ones it is evaluated with) instead of a fresh initialisation: fine-tuning, as a continual-learning stage does; the optimiser, schedule and EMA start afresh, the normalisation statistics are this dataset's (as LeRobot's fine-tuning does). Empty: from scratch."""
     save_every: int = 500
     """Write a checkpoint every this many steps (and at the end)."""
     log_every: int = 1

@@ -193,6 +193,8 @@ class Trainer:
                 policy = load_pretrained(resume_ckpt, device=device)
             else:
                 policy = build_policy(config, work_dir=self.out, device=device)
+                if config.run.init_from and resume_ckpt is None:
+                    self._init_weights(policy, config.run.init_from)
         except (FileNotFoundError, ValueError) as err:
             raise TrainingError(f"cannot build the policy: {err}") from err
         self.pc = policy.config
@@ -271,6 +273,28 @@ class Trainer:
                 f"may change (its configuration is in {saved_path})"
             )
         return ckpt, state, config
+
+    @staticmethod
+    def _init_weights(policy, source: str) -> None:
+        """--run.init_from: the weights of another pi0_mini run of the same architecture."""
+        if not hasattr(policy, "load_weights"):
+            raise ValueError(
+                "--run.init_from starts pi0_mini from another run; a LeRobot policy starts from "
+                "a pretrained folder with --policy.path"
+            )
+        ckpt = ckpt_io.resolve_checkpoint(Path(source))
+        saved = json.loads((ckpt / "config.json").read_text())
+        if saved != policy.pretrained_config():
+            raise ValueError(
+                f"--run.init_from {source} holds a {saved.get('policy')} policy whose "
+                "configuration differs from this run's: fine-tune with the same preset and method"
+            )
+        policy.load_weights(ckpt)
+        if (ckpt / "ema.safetensors").is_file():  # the weights that run was evaluated with
+            from safetensors.torch import load_file
+
+            policy.load_state_dict(load_file(str(ckpt / "ema.safetensors")))
+        # The normaliser is set from this run's data afterwards.
 
     @staticmethod
     def _same_dataset(mine: str, saved: str, state: dict) -> bool:

@@ -1,0 +1,488 @@
+"""`arfm bench --protocol continual`: sequential fine-tuning and what it forgets.
+
+A sequence is written as in the paper, stages separated by ``>`` (``->`` works too), each stage
+the suites it trains on, as a suite letter and k demonstrations per task joined by ``+``::
+
+    L30>L15+G15        stage 1: the first 30 episodes of every long task
+                       stage 2: the first 15 of every long task and of every goal task
+
+For every (sequence, method, training seed) the stages are trained in order, each from the
+previous stage's final weights (its EMA weights, the ones it was evaluated with) with a fresh
+optimiser and the learning-rate schedule restarted, for the preset's number of steps; after each
+stage every suite trained on so far is evaluated at σ = 0.1 (the paper's setting).
+
+Data: one dataset per suite, collected with the largest k any stage asks of it and labelled
+once; a stage's k episodes of a task are its first k (nested, the same for every method and
+seed; the collector's profile rotation mixes their qualities), and a stage with several suites
+trains on one dataset merged from them (:mod:`arfm.data.merge`, under ``data/stages/``) that
+carries each suite's own labels: one labelling per suite, shared by every stage that uses it.
+
+Forgetting: a suite's SR right after the stage that first trains on it, against its SR after the
+last stage. NBT of a suite is ``negative_backward_transfer([SR_i], [SR_i^T])`` and of a sequence
+the same function over every suite first trained before the last stage (for the paper's
+sequences, which add one suite per stage, that is its 1/(T-1) sum over stages); Avg SR is the
+mean of every SR the sequence's table shows, as in the paper's table.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from arfm.bench import stages
+from arfm.bench.report import Cell, markdown_table, method_label, method_style, pool
+from arfm.eval.metrics import negative_backward_transfer
+
+NOISE = 0.1
+SEQUENCES = ("L30>L15+G15", "L20>L10+G10", "L10>L5+G5>L2+G2+O2")
+_PART = re.compile(r"([A-Za-z])(-?\d+)")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """What one stage trains on: (suite name, k) per suite, in the order written."""
+
+    parts: tuple[tuple[str, int], ...]
+
+    @property
+    def suites(self) -> tuple[str, ...]:
+        return tuple(s for s, _ in self.parts)
+
+    @property
+    def text(self) -> str:
+        from arfm.envs.suites import get_suite
+
+        return "+".join(f"{get_suite(s).letter}{k}" for s, k in self.parts)
+
+
+def parse_sequence(text: str) -> tuple[Stage, ...]:
+    """``L30>L15+G15`` -> its stages; a ValueError naming the problem otherwise."""
+    from arfm.envs.suites import suite_by_letter
+
+    where = f"continual sequence {text!r}"
+    raw = text.replace("->", ">").replace(" ", "")
+    if not raw:
+        raise ValueError(f"{where} is empty; write stages like L30>L15+G15")
+    out = []
+    for i, stage in enumerate(raw.split(">"), 1):
+        if not stage:
+            raise ValueError(f"{where}: stage {i} is empty (two '>' in a row, or one at an end)")
+        parts = []
+        for part in stage.split("+"):
+            m = _PART.fullmatch(part)
+            if not m:
+                raise ValueError(
+                    f"{where}: {part or 'an empty part'!r} in stage {i} is not a suite letter and "
+                    "a number of demonstrations, e.g. L15"
+                )
+            letter, k = m.group(1), int(m.group(2))
+            try:
+                suite = suite_by_letter(letter.upper())
+            except ValueError as err:
+                raise ValueError(f"{where}: {err}") from None
+            if k < 1:
+                raise ValueError(f"{where}: {part!r} asks for {k} demonstrations per task; k >= 1")
+            if suite.name in (s for s, _ in parts):
+                raise ValueError(f"{where}: stage {i} names suite {letter} twice")
+            parts.append((suite.name, k))
+        out.append(Stage(tuple(parts)))
+    if len(out) < 2:
+        raise ValueError(f"{where} has one stage; forgetting needs two or more (e.g. L30>L15+G15)")
+    return tuple(out)
+
+
+def folder(sequence: str) -> str:
+    """A sequence's folder name: ``L30>L15+G15`` -> ``L30_L15+G15``."""
+    return "_".join(s.text for s in parse_sequence(sequence))
+
+
+def demands(sequences) -> dict[str, int]:
+    """suite -> the largest k any stage asks of it (what its dataset is collected with)."""
+    need: dict[str, int] = {}
+    for seq in sequences:
+        for stage in parse_sequence(seq):
+            for suite, k in stage.parts:
+                need[suite] = max(need.get(suite, 0), k)
+    return need
+
+
+def seen(stages_: tuple[Stage, ...], i: int) -> list[str]:
+    """The suites trained on in stages 0..i, in the order first met (evaluated after stage i)."""
+    out: list[str] = []
+    for stage in stages_[: i + 1]:
+        out += [s for s in stage.suites if s not in out]
+    return out
+
+
+def first_stage(stages_: tuple[Stage, ...]) -> dict[str, int]:
+    """suite -> the stage that first trains on it."""
+    out: dict[str, int] = {}
+    for i, stage in enumerate(stages_):
+        for s in stage.suites:
+            out.setdefault(s, i)
+    return out
+
+
+# ----------------------------------------------------------------------------- paths
+def suite_data(root: Path, suite: str) -> Path:
+    return root / "data" / suite
+
+
+def stage_data(root: Path, stage: Stage) -> Path:
+    """The dataset a stage trains on: its suite's own for one suite, a merge for several."""
+    if len(stage.parts) == 1:
+        return suite_data(root, stage.suites[0])
+    return root / "data" / "stages" / stage.text
+
+
+def run_dir(root: Path, sequence: str, method: str, seed: int, i: int) -> Path:
+    return root / "runs" / "continual" / folder(sequence) / method / f"seed{seed}" / f"stage{i + 1}"
+
+
+def eval_path(root: Path, sequence: str, method: str, seed: int, i: int, suite: str) -> Path:
+    base = root / "eval" / "continual" / folder(sequence) / method / f"seed{seed}"
+    return base / f"stage{i + 1}" / f"{suite}.json"
+
+
+# ----------------------------------------------------------------------------- work
+@dataclass(frozen=True)
+class Spec:
+    """What the continual protocol needs of a bench configuration."""
+
+    root: Path
+    sequences: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    base: object
+    """(suite, seed) -> the stages.PipelineConfig of that suite (preset's scale)."""
+
+
+def stage_config(spec: Spec, stage: Stage, seed: int, init_from: str) -> stages.PipelineConfig:
+    """Training settings of a stage: the first suite's, k where the stage trains on one
+    dataset's first k (a merged stage holds exactly its k already), fine-tuned from init_from."""
+    cfg = spec.base(stage.suites[0], seed)
+    k = stage.parts[0][1] if len(stage.parts) == 1 else None
+    return replace(cfg, train_episodes_per_task=k, init_from=init_from, noise=(NOISE,))
+
+
+def eval_config(spec: Spec, suite: str, seed: int) -> stages.PipelineConfig:
+    return replace(spec.base(suite, seed), noise=(NOISE,))
+
+
+def check(spec: Spec) -> None:
+    """Every configuration the run builds, and datasets already there that are too small."""
+    for suite, k in demands(spec.sequences).items():
+        collected = _collected_per_task(suite_data(spec.root, suite))
+        if collected is not None and collected < k:
+            raise ValueError(
+                f"a stage asks for {k} demonstrations per {suite} task, but "
+                f"{suite_data(spec.root, suite)} holds {collected}; use another --out"
+            )
+        base = replace(spec.base(suite, spec.seeds[0]), episodes_per_task=k)
+        stages.check_pipeline(base, spec.root)
+    for seq in spec.sequences:
+        for stage in parse_sequence(seq):
+            cfg = stage_config(spec, stage, spec.seeds[0], "")
+            for method in spec.methods:
+                stages.train_config(cfg, stage_data(spec.root, stage), method, spec.root)
+
+
+def _collected_per_task(data: Path) -> int | None:
+    from arfm.data.episodes import COLLECTION_FILE
+
+    path = data / COLLECTION_FILE
+    if not path.is_file():
+        return None
+    return int(json.loads(path.read_text())["episodes_per_task"])
+
+
+def plan(spec: Spec) -> list[dict]:
+    from arfm.data.episodes import COLLECTION_FILE
+    from arfm.data.labels import LABELS_FILE
+
+    items = []
+    for suite in demands(spec.sequences):
+        data = suite_data(spec.root, suite)
+        items.append({"what": f"collect {suite}", "done": (data / COLLECTION_FILE).is_file()})
+        items.append({"what": f"label {suite}", "done": (data / LABELS_FILE).is_file()})
+    merged = {}
+    for seq in spec.sequences:
+        for stage in parse_sequence(seq):
+            if len(stage.parts) > 1:
+                merged[stage.text] = stage_data(spec.root, stage)
+    for text, path in merged.items():
+        items.append({"what": f"merge stage {text}", "done": (path / LABELS_FILE).is_file()})
+    for seq in spec.sequences:
+        stages_ = parse_sequence(seq)
+        for method in spec.methods:
+            for seed in spec.seeds:
+                for i, stage in enumerate(stages_):
+                    evals = [
+                        eval_path(spec.root, seq, method, seed, i, s) for s in seen(stages_, i)
+                    ]
+                    run = run_dir(spec.root, seq, method, seed, i)
+                    trained = _trained(run, spec.base(stage.suites[0], seed).steps)
+                    done = trained or all(p.is_file() for p in evals)
+                    items.append(
+                        {"what": f"train {seq} {method} seed {seed} stage {i + 1}", "done": done}
+                    )
+                    for s, p in zip(seen(stages_, i), evals, strict=True):
+                        items.append(
+                            {
+                                "what": f"eval {seq} {method} seed {seed} stage {i + 1} {s}",
+                                "done": p.is_file(),
+                            }
+                        )
+    return items
+
+
+def _trained(run: Path, steps: int) -> bool:
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
+
+    try:
+        return checkpoint_step(resolve_checkpoint(run)) >= steps
+    except FileNotFoundError:
+        return False
+
+
+def prepare_data(spec: Spec) -> None:
+    """Collect and label every suite the sequences use, then merge the multi-suite stages."""
+    from arfm.data.chunks import Selection
+    from arfm.data.labels import LABELS_FILE
+    from arfm.data.merge import Source, merge_datasets
+    from arfm.locks import OutputLock
+
+    for suite, k in demands(spec.sequences).items():
+        data = suite_data(spec.root, suite)
+        cfg = replace(spec.base(suite, spec.seeds[0]), episodes_per_task=k)
+        stages.stage_collect(replace(cfg, seed=0), data)
+        stages.stage_label(cfg, data)
+    for seq in spec.sequences:
+        for stage in parse_sequence(seq):
+            path = stage_data(spec.root, stage)
+            if len(stage.parts) == 1 or (path / LABELS_FILE).is_file():
+                continue
+            with OutputLock(path, "arfm bench (stage dataset)", file=True):
+                if not (path / LABELS_FILE).is_file():
+                    import shutil
+
+                    shutil.rmtree(path, ignore_errors=True)  # a merge cut short
+                    stages.say(f"merging the stage dataset {stage.text}")
+                    sources = [
+                        Source(str(suite_data(spec.root, s)), Selection(episodes_per_task=k))
+                        for s, k in stage.parts
+                    ]
+                    merge_datasets(sources, path, progress=spec.base(stage.suites[0], 0).progress)
+
+
+def run(spec: Spec) -> None:
+    """Train and evaluate what is missing, stage after stage."""
+    from arfm.locks import OutputLock
+
+    prepare_data(spec)
+    for seq in spec.sequences:
+        stages_ = parse_sequence(seq)
+        for method in spec.methods:
+            for seed in spec.seeds:
+                paths = [
+                    {s: eval_path(spec.root, seq, method, seed, i, s) for s in seen(stages_, i)}
+                    for i in range(len(stages_))
+                ]
+                if all(p.is_file() for by in paths for p in by.values()):
+                    continue
+                with OutputLock(
+                    paths[0][stages_[0].suites[0]].parents[1], "arfm bench (continual)"
+                ):
+                    init = ""
+                    for i, stage in enumerate(stages_):
+                        run_ = run_dir(spec.root, seq, method, seed, i)
+                        cfg = stage_config(spec, stage, seed, init)
+                        stages.stage_train(cfg, stage_data(spec.root, stage), method, run_)
+                        init = str(run_)
+                        for suite, path in paths[i].items():
+                            if path.is_file():
+                                continue
+                            stages.say(f"eval {seq} {method} seed {seed} stage {i + 1} on {suite}")
+                            stages.evaluate_run(eval_config(spec, suite, seed), run_, {NOISE: path})
+
+
+# ----------------------------------------------------------------------------- results
+def load(spec: Spec) -> dict:
+    """sequence -> method -> stage index -> suite -> {seed: result}."""
+    out: dict = {}
+    for seq in spec.sequences:
+        stages_ = parse_sequence(seq)
+        for method in spec.methods:
+            for i in range(len(stages_)):
+                for suite in seen(stages_, i):
+                    found = {}
+                    for seed in spec.seeds:
+                        p = eval_path(spec.root, seq, method, seed, i, suite)
+                        if p.is_file():
+                            found[seed] = json.loads(p.read_text())
+                    out.setdefault(seq, {}).setdefault(method, {}).setdefault(i, {})[suite] = found
+    return out
+
+
+def missing(spec: Spec) -> list[str]:
+    lines = []
+    for seq, by_method in load(spec).items():
+        for method, by_stage in by_method.items():
+            for seed in spec.seeds:
+                gone = [
+                    f"stage {i + 1} {s}"
+                    for i, by_suite in by_stage.items()
+                    for s, found in by_suite.items()
+                    if seed not in found
+                ]
+                if gone:
+                    lines.append(f"{seq} {method} seed {seed} ({', '.join(gone)})")
+    return lines
+
+
+def forgetting(stages_, by_stage: dict, seeds=None) -> tuple[dict[str, float], float | None]:
+    """suite -> NBT, and the sequence's NBT, from the SRs pooled over ``seeds`` (all: None)."""
+    last = len(stages_) - 1
+    per_suite, before, after = {}, [], []
+    for suite, i in first_stage(stages_).items():
+        if i == last:
+            continue
+        a, b = (_sr(by_stage.get(j, {}).get(suite, {}), seeds) for j in (i, last))
+        if a is None or b is None:
+            continue
+        per_suite[suite] = negative_backward_transfer([a], [b])
+        before.append(a)
+        after.append(b)
+    total = negative_backward_transfer(before, after) if before else None
+    return per_suite, total
+
+
+def _sr(found: dict, seeds) -> float | None:
+    chosen = [r for s, r in found.items() if seeds is None or s in seeds]
+    if not chosen:
+        return None
+    return pool(chosen).sr
+
+
+def _std(values: list[float]) -> float | None:
+    if len(values) < 2:
+        return None
+    mean = sum(values) / len(values)
+    return (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
+
+
+def tables(spec: Spec, results: dict) -> str:
+    """Per sequence the paper's layout (SR of each suite after each stage, NBT per suite first
+    learned before the last stage, Avg SR), and the averages over sequences."""
+    from arfm.envs.suites import get_suite
+
+    parts = [
+        "SR in percent at σ = 0.1 over all seeds' evaluation episodes, 95% Wilson interval, ± the "
+        "standard deviation between training seeds. NBT (percentage points) from the pooled SRs, "
+        "± its standard deviation over seeds; Avg SR: the mean of the row's SR cells.\n"
+    ]
+    summary: dict[str, dict[str, list[float]]] = {}
+    for seq in spec.sequences:
+        stages_ = parse_sequence(seq)
+        columns = [(i, s) for i in range(len(stages_)) for s in seen(stages_, i)]
+        forgotten = [s for s, i in first_stage(stages_).items() if i < len(stages_) - 1]
+        header = ["method"]
+        header += [f"after {stages_[i].text}: {get_suite(s).letter}" for i, s in columns]
+        header += [f"{get_suite(s).letter} NBT ↓" for s in forgotten] + ["Avg SR ↑"]
+        rows = []
+        for method in spec.methods:
+            by_stage = results[seq][method]
+            cells = [pool(list(by_stage[i][s].values())) for i, s in columns]
+            row = [method_label(method)] + [c.text() for c in cells]
+            per_suite, _ = forgetting(stages_, by_stage)
+            per_seed = [forgetting(stages_, by_stage, {k}) for k in spec.seeds]
+            for s in forgotten:
+                if s not in per_suite:
+                    row.append("–")
+                    continue
+                std = _std([p[s] for p, _ in per_seed if s in p])
+                row.append(f"{100 * per_suite[s]:.1f}" + (f" ±{100 * std:.1f}" if std else ""))
+                summary.setdefault(method, {}).setdefault("nbt", []).append(per_suite[s])
+            present = [c for c in cells if c.n]
+            avg = sum(c.sr for c in present) / len(present) if present else None
+            row.append("–" if avg is None or len(present) < len(cells) else f"{100 * avg:.1f}")
+            if avg is not None and len(present) == len(cells):
+                summary.setdefault(method, {}).setdefault("sr", []).append(avg)
+            rows.append(row)
+        parts += [f"\n## {' → '.join(s.text for s in stages_)}\n", markdown_table(header, rows)]
+    rows = []
+    for method in spec.methods:
+        got = summary.get(method, {})
+        nbt, sr = got.get("nbt", []), got.get("sr", [])
+        rows.append(
+            [
+                method_label(method),
+                f"{100 * sum(nbt) / len(nbt):.1f}" if nbt else "–",
+                f"{100 * sum(sr) / len(sr):.1f}" if len(sr) == len(spec.sequences) else "–",
+            ]
+        )
+    parts += [
+        "\n## Averages over the sequences\n\nAvg NBT: the mean of every suite NBT above; Avg SR: "
+        "the mean of the sequences' Avg SR (the paper's last two columns).\n",
+        markdown_table(["method", "Avg NBT ↓", "Avg SR ↑"], rows),
+    ]
+    return "\n".join(parts)
+
+
+def plot(path: Path, spec: Spec, results: dict, sequence: str) -> Path | None:
+    """One panel per suite of the sequence: its SR after each stage that evaluates it, one line
+    per method (95% intervals)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stages_ = parse_sequence(sequence)
+    suites = seen(stages_, len(stages_) - 1)
+    if not any(
+        found for by_stage in results[sequence].values() for s in by_stage.values()
+        for found in s.values()
+    ):  # fmt: skip
+        return None
+    fig, axes = plt.subplots(1, len(suites), figsize=(4 * len(suites), 3.4), dpi=120, squeeze=False)
+    for ax, suite in zip(axes[0], suites, strict=True):
+        for j, method in enumerate(spec.methods):
+            xs, cells = [], []
+            for i in range(len(stages_)):
+                found = results[sequence][method].get(i, {}).get(suite, {})
+                if found:
+                    xs.append(i + 1)
+                    cells.append(pool(list(found.values())))
+            if not cells:
+                continue
+            ax.errorbar(
+                xs,
+                [100 * c.sr for c in cells],
+                yerr=_yerr(cells),
+                marker="o",
+                capsize=3,
+                color=f"C{j}",
+                linestyle=method_style(method),
+                label=method_label(method),
+            )
+        ax.set_title(f"{suite} tasks")
+        ax.set_xticks(range(1, len(stages_) + 1), [s.text for s in stages_])
+        ax.set_xlabel("after stage")
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success rate (%), σ = 0.1")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(" → ".join(s.text for s in stages_))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _yerr(cells: list[Cell]) -> list[list[float]]:
+    return [
+        [100 * (c.sr - c.ci[0]) for c in cells],
+        [100 * (c.ci[1] - c.sr) for c in cells],
+    ]

@@ -1,0 +1,87 @@
+"""`arfm bench --protocol fewshot`: learning from k demonstrations per task.
+
+    units  every method of the bench at k in the preset's grid (the paper: 10, 20, 30)
+    data   the preset's few-shot suite (the long-horizon ``long``), collected once with max(k)
+           demonstrations per task and labelled once
+    noise  sigma in {0.10, 0.15, 0.20}
+
+The k demonstrations of a task are its first k episodes in collection order. The collector
+assigns corruption profiles in a fixed rotation, offset by task and collection seed, so the first
+k of a task mix qualities; the order is the same for every method and training seed, and the
+selections are nested (the 10 are inside the 20). The labels are the whole dataset's (advantages
+standardised per task over all its episodes), shared by every k. Each (method, k, seed) is one run
+folder ``runs/<suite>/<method>-k<k>/seed<s>`` with one evaluation JSON per noise level, so the run
+resumes per unit and ``--report_only`` rebuilds the tables from the JSONs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from arfm.bench import stages
+from arfm.bench.report import Cell, grid_table, markdown_table, plot_sr_vs_noise, pool, pool_seeds
+
+NOISE = (0.1, 0.15, 0.2)
+
+
+@dataclass(frozen=True)
+class Shot:
+    """One few-shot unit: a method trained on the first k demonstrations of each task."""
+
+    name: str
+    method: str
+    k: int
+
+    def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
+        return replace(base, train_episodes_per_task=self.k, noise=NOISE)
+
+
+def shots(methods: tuple[str, ...], ks: tuple[int, ...]) -> list[Shot]:
+    return [Shot(f"{m}-k{k}", m, k) for m in methods for k in ks]
+
+
+def cells(results: dict, methods, ks) -> dict[str, dict[str, Cell]]:
+    """method -> "k" -> the SR pooled over the noise levels (and seeds evaluated at all)."""
+    noises = [f"{s:g}" for s in NOISE]
+    out: dict[str, dict[str, Cell]] = {}
+    for m in methods:
+        for k in ks:
+            by = results.get(f"{m}-k{k}", {})
+            seeds = set.intersection(*(set(by.get(n, {})) for n in noises))
+            if seeds:
+                per_seed = [[by[n][s] for n in noises] for s in sorted(seeds)]
+                out.setdefault(m, {})[str(k)] = pool_seeds(per_seed)
+    return out
+
+
+def fewshot_tables(results: dict, methods, ks, suite: str) -> str:
+    """The paper's layout: SR averaged over the noise levels per k and their average; then per
+    k and noise level."""
+    order = [str(k) for k in sorted(ks, reverse=True)]
+    avg = cells(results, methods, ks)
+    parts = [
+        f"## Few-shot success rate on {suite}, averaged over σ ∈ {{0.1, 0.15, 0.2}}\n",
+        grid_table(avg, order, average="average", column_label=lambda k: f"{k}-shot"),
+    ]
+    header = ["method"] + [f"{k}-shot σ = {s:g}" for k in order for s in NOISE]
+    rows = []
+    for m in methods:
+        row = [m]
+        for k in order:
+            for s in NOISE:
+                found = list(results.get(f"{m}-k{k}", {}).get(f"{s:g}", {}).values())
+                row.append(pool(found).text() if found else "–")
+        rows.append(row)
+    parts += ["\n### Per k and noise level\n", markdown_table(header, rows)]
+    return "\n".join(parts)
+
+
+def plot_fewshot(path: Path, results: dict, methods, ks, suite: str) -> Path | None:
+    """SR (mean over the noise levels, 95% interval) against k, one line per method."""
+    found = cells(results, methods, ks)
+    if not found:
+        return None
+    return plot_sr_vs_noise(
+        path, found, f"few-shot, suite {suite}", xlabel="demonstrations per task k"
+    )
