@@ -212,6 +212,8 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
          *open_dataset(out / "data" / "object").tasks.values()]
     )  # fmt: skip
     assert len(LabelTable.load(merged)) == open_dataset(merged).total_frames
+    record = json.loads((merged / "meta" / "arfm_collection.json").read_text())
+    assert sorted(t["name"] for t in record["tasks"]) == ["coffee-push-v3", "door-unlock-v3"]
     # Stage 2 started from stage 1's final (EMA) weights.
     stage = out / "runs" / "continual" / "G2_G1+O1" / "fm" / "seed0"
     config = json.loads((stage / "stage2" / "train_config.json").read_text())
@@ -219,6 +221,14 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     assert (
         json.loads((stage / "stage1" / "train_config.json").read_text())["run"]["init_from"] == ""
     )
+    from arfm import config as cfg_io
+    from arfm.eval.loaders import training_suite
+    from arfm.train.config import TrainConfig
+
+    # `arfm eval --checkpoint` on a stage of several suites asks for --suite; on one, knows it.
+    assert training_suite(cfg_io.from_dict(TrainConfig, config)) == (None, None)
+    first = json.loads((stage / "stage1" / "train_config.json").read_text())
+    assert training_suite(cfg_io.from_dict(TrainConfig, first)) == ("goal", ("door-unlock-v3",))
     evaluated = out / "eval" / "continual" / "G2_G1+O1" / "fm" / "seed0"
     assert sorted(p.name for p in (evaluated / "stage2").iterdir()) == ["goal.json", "object.json"]
     # A second invocation finds everything done and trains nothing.

@@ -109,6 +109,10 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
     # (4e^2 - 2e) * sigma_L^2 / sigma_R of a calibration run, so that alpha* is on average RWR's
     # fixed alpha = 1 / beta = 1 and arfm vs rwr compares adaptive with fixed at equal strength.
     "state-go": BenchPreset(("goal", "object"), 35, 32, "bench", 8000, 10.0, 20),
+    # The few-shot and continual protocols (and a three-suite perturbation run): long, goal and
+    # object, 35 demonstrations per task, the bench training preset at 4000 steps, where the
+    # learning curve's oracle gap (31 points) is as wide as at 8000, for half the cost.
+    "state-lgo": BenchPreset(("long", "goal", "object"), 35, 32, "bench", 4000, 10.0, 20),
     # One whole suite, state mode: about an hour on 2 CPU cores.
     "state-goal": BenchPreset(("goal",), 20, 32, "demo", 1000, 1.0, 20),
     # The three disjoint suites, state mode: a few hours on 2 CPU cores.

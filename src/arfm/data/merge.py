@@ -239,11 +239,17 @@ def _write_collection(tmp: Path, sources, collections: list[dict], plan: list[_P
             source_episode_index=p.old_episode,
         )
         episodes.append(record)
+    tasks = {}
+    for c in collections:
+        for t in c.get("tasks", ()):
+            if t.get("instruction") in task_of:
+                tasks[task_of[t["instruction"]]] = {**t, "task_index": task_of[t["instruction"]]}
     first = collections[0]
     record = {
         "format_version": first.get("format_version"),
         "suite": "+".join(str(c.get("suite")) for c in collections),
         "merged_from": [str(s.root) for s in sources],
+        "tasks": [tasks[i] for i in sorted(tasks)],
         "corruption_profiles": first.get("corruption_profiles", first.get("profiles")),
         "fps": first.get("fps"),
         "image_size": first.get("image_size"),

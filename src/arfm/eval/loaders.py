@@ -75,6 +75,8 @@ def training_suite(train_config) -> tuple[str | None, tuple[str, ...] | None]:
     if not path.is_file():
         return None, None
     record = json.loads(path.read_text())
+    if record.get("merged_from"):  # several suites (a continual stage): the user names one
+        return None, None
     tasks = tuple(t["name"] for t in record["tasks"])
     if train_config.data.tasks:  # a subset, by instruction or task index
         by_index = {str(t["task_index"]): t["name"] for t in record["tasks"]}
