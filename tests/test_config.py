@@ -40,6 +40,32 @@ def test_field_docs_become_help_and_options_apply():
         parser.parse_args(["--on", "maybe"])
 
 
+@dataclass(frozen=True)
+class Needs:
+    where: str
+    """A required field."""
+    inner: Inner = field(default_factory=Inner)
+    """Nested."""
+    on: bool = True
+    """A switch."""
+
+
+def test_a_config_with_required_fields_is_built_from_options_and_old_spellings_keep_working():
+    parser = argparse.ArgumentParser()
+    cfg_io.add_arguments(parser, Needs, Needs("x"), required=("where",), extra_help={"on": "Hm."})
+    cfg_io.add_renamed(parser, {"--no_on": ("on", False)})
+    text = parser.format_help()
+    assert "A switch. Hm. (default: True)" in text and "old spelling of --on false" in text
+    assert cfg_io.build(Needs, parser.parse_args(["--where", "a"])) == Needs("a")
+    built = cfg_io.build(Needs, parser.parse_args(["--where", "b", "--inner.rate", "3", "--no_on"]))
+    assert built == Needs("b", Inner(3.0), False)
+    # A boolean option without a value means true; with one, that value.
+    assert cfg_io.build(Needs, parser.parse_args(["--where", "c", "--on"])).on is True
+    assert cfg_io.build(Needs, parser.parse_args(["--where", "c", "--on", "false"])).on is False
+    with pytest.raises(SystemExit):  # --where is required
+        parser.parse_args([])
+
+
 def test_every_preset_round_trips_through_json():
     for preset in PRESETS.values():
         assert cfg_io.from_dict(TrainConfig, cfg_io.to_dict(preset)) == preset

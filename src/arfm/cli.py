@@ -42,15 +42,17 @@ def _env_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _lazy(module: str) -> tuple[Callable, Runner]:
-    """(add_arguments, run) of a subcommand module, imported only when the command is built."""
+def _lazy(module: str, prefix: str = "") -> tuple[Callable, Runner]:
+    """(add_arguments, run) of a subcommand's CLI module (``<prefix>arguments`` and
+    ``<prefix>run`` with a prefix), imported only when the command is built."""
     import importlib
 
     def add_arguments(parser: argparse.ArgumentParser) -> None:
-        importlib.import_module(module).add_arguments(parser)
+        module_ = importlib.import_module(module)
+        getattr(module_, f"{prefix}arguments" if prefix else "add_arguments")(parser)
 
     def run(args: argparse.Namespace) -> int:
-        return importlib.import_module(module).run(args)
+        return getattr(importlib.import_module(module), f"{prefix}run")(args)
 
     return add_arguments, run
 
@@ -59,12 +61,12 @@ _SUBCOMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Ru
     "env": ("show versions and accelerators arfm runs on", _env_arguments, _env_run),
     "demo": (
         "the main job end to end: collect, label, train fm/rwr/arfm/reinbot, evaluate, report",
-        *_lazy("arfm.bench.demo"),
+        *_lazy("arfm.bench.cli", "demo_"),
     ),
     "train": ("train a flow policy with fm, rwr, arfm or reinbot", *_lazy("arfm.train.cli")),
     "bench": (
         "the paper's experiments: multi-task, perturbation, few-shot, continual, ablation",
-        *_lazy("arfm.bench.protocols"),
+        *_lazy("arfm.bench.cli"),
     ),
     "label": (
         "label every frame of a dataset: dense rewards, return-to-go, advantages",

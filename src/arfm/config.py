@@ -60,8 +60,8 @@ def leaf_parser(tp: Any):
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin in (typing.Union, types.UnionType) and type(None) in args:
-        inner = next(a for a in args if a is not type(None))
-        parse, metavar = leaf_parser(inner)
+        rest = tuple(a for a in args if a is not type(None))
+        parse, metavar = leaf_parser(rest[0] if len(rest) == 1 else typing.Union[rest])  # noqa: UP007
 
         def parse_optional(text: str):
             return None if text.lower() in ("none", "null", "") else parse(text)
@@ -94,7 +94,14 @@ def leaf_parser(tp: Any):
         parse_item, _ = leaf_parser(item)
 
         def parse_tuple(text: str):
-            return tuple(parse_item(p.strip()) for p in text.split(",") if p.strip())
+            try:
+                return tuple(parse_item(p.strip()) for p in text.split(",") if p.strip())
+            except (ValueError, argparse.ArgumentTypeError) as err:
+                kind = getattr(item, "__name__", str(item))
+                raise argparse.ArgumentTypeError(
+                    f"{text!r} is not a comma-separated list of {kind} values, e.g. "
+                    f"{'0,1,2' if item is int else 'a,b'} ({err})"
+                ) from None
 
         return parse_tuple, "A,B,..."
     if tp is bool:
@@ -111,6 +118,11 @@ def leaf_parser(tp: Any):
     if tp in (int, float, str):
         return tp, tp.__name__.upper()
     raise TypeError(f"unsupported config field type {tp!r}")
+
+
+def comma_list(text: str) -> tuple[str, ...]:
+    """``"a,b"`` -> ``("a", "b")``, blanks dropped: how every tuple option is spelled."""
+    return leaf_parser(tuple[str, ...])[0](text)
 
 
 def field_parser(cls: type, name: str):
@@ -132,23 +144,84 @@ def iter_leaves(cls: type, prefix: str = ""):
 
 
 def add_arguments(
-    parser: argparse.ArgumentParser, cls: type, defaults: object | None = None, skip=()
+    parser: argparse.ArgumentParser,
+    cls: type,
+    defaults: object | None = None,
+    skip=(),
+    required=(),
+    extra_help: dict[str, str] | None = None,
 ) -> None:
-    """Add ``--a.b.c`` options for every leaf field of ``cls`` (default: keep the config's)."""
+    """Add ``--a.b.c`` options for every leaf field of ``cls`` (default: keep the config's).
+
+    The help text is the field's docstring (plus ``extra_help[name]``, e.g. the choices). A
+    boolean option may be given without a value (``--overwrite`` is ``--overwrite true``).
+    ``required`` names fields without a default that must be given.
+    """
+    extra_help = extra_help or {}
     for name, tp, doc in iter_leaves(cls):
         if name in skip:
             continue
         parse, metavar = leaf_parser(tp)
-        shown = get_path(defaults, name) if defaults is not None else None
-        help_text = doc + (f" (default: {shown})" if defaults is not None else "")
+        help_text = " ".join(t for t in (doc, extra_help.get(name, "")) if t)
+        if defaults is not None and name not in required:
+            help_text += f" (default: {_shown(get_path(defaults, name))})"
+        flag = {"nargs": "?", "const": True} if tp is bool else {}
         parser.add_argument(
             f"--{name}",
             dest=name,
             type=parse,
             metavar=metavar,
             default=argparse.SUPPRESS,
+            required=name in required,
             help=help_text.replace("%", "%%"),
+            **flag,
         )
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, tuple):
+        return ",".join(map(str, value)) or "none"
+    return str(value)
+
+
+def add_renamed(parser: argparse.ArgumentParser, renamed: dict[str, tuple[str, Any]]) -> None:
+    """Old spellings that keep working: ``{"--no_images": ("images", False)}`` makes
+    ``--no_images`` set the field ``images`` to False (listed in --help as the old spelling)."""
+    for flag, (dest, value) in renamed.items():
+        parser.add_argument(
+            flag,
+            dest=dest,
+            action="store_const",
+            const=value,
+            default=argparse.SUPPRESS,
+            help=f"old spelling of --{dest} {str(value).lower()}",
+        )
+
+
+def build[T](cls: type[T], args: argparse.Namespace, defaults: dict[str, Any] | None = None) -> T:
+    """A config of class ``cls`` from the options in ``args`` (those :func:`add_arguments` made),
+    the other fields from ``defaults`` (dotted names) or the class's own defaults. Its
+    ``__post_init__`` validates the result, so a bad value fails here with its own message."""
+    values = dict(defaults or {})
+    for name, _, _ in iter_leaves(cls):
+        if hasattr(args, name):
+            values[name] = getattr(args, name)
+    nested: dict[str, Any] = {}
+    for name, value in values.items():
+        head, _, rest = name.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            nested[head] = value
+    hints = _resolved_types(cls)
+    kwargs = {}
+    for key, value in nested.items():
+        if isinstance(value, dict) and _is_config(hints.get(key)):
+            sub = argparse.Namespace(**value)
+            kwargs[key] = build(hints[key], sub)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
 
 
 def get_path(config: object, dotted: str) -> Any:

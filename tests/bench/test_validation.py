@@ -27,7 +27,9 @@ def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, messa
     ("args", "message"),
     [
         (["--methods", "fm,bogus"], "--methods: bogus; the methods are fm, fm_oracle"),
-        (["--seeds", "a,b"], "--seeds must be integers separated by commas"),
+        (["--seeds", "a,b"], "'a,b' is not a comma-separated list of int values, e.g. 0,1,2"),
+        (["--protocol", "fewshots"], "'fewshots' is not one of multitask, perturbation"),
+        (["--preset", "tiny"], "'tiny' is not one of ci, state-goal4"),
         (["--seeds", ""], "--seeds needs at least one seed"),
         (["--lam", "-1"], "lam must be a finite number > 0"),
     ],
@@ -36,6 +38,10 @@ def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, messa
 def test_bench_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, message, mode):
     out = tmp_path / "bench"
     base = ["bench", "--protocol", "multitask", "--preset", "ci", "--out", str(out)]
-    assert main([*base, *args, *mode]) == 2
+    try:
+        code = main([*base, *args, *mode])
+    except SystemExit as exit_:  # refused by the option parser, which exits with 2
+        code = exit_.code
+    assert code == 2
     assert message in capsys.readouterr().err
     assert not out.exists()

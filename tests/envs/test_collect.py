@@ -228,6 +228,28 @@ def test_bad_arguments_name_the_problem(tmp_path, capsys, args, message):
     assert not (tmp_path / "x").exists()
 
 
+def test_collect_options_are_the_config_fields_and_the_old_spellings_still_work():
+    import argparse
+
+    from arfm import config as cfg_io
+    from arfm.envs.cli import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def build(*args):
+        return cfg_io.build(
+            CollectConfig, parser.parse_args(["--suite", "tiny", "--out", "o", *args])
+        )
+
+    assert build() == CollectConfig(suite="tiny", out="o")
+    assert build("--images", "false").images is False
+    assert build("--no_images") == build("--images", "false")  # the README's old spelling
+    assert build("--no_progress").progress is False
+    assert build("--overwrite").overwrite is True and build("--video").video is True
+    assert build("--tasks", "reach-v3").tasks == ("reach-v3",)
+
+
 @pytest.mark.slow
 def test_a_state_only_dataset_has_no_cameras(tmp_path):
     out = collect(_small(tmp_path / "state", images=False, max_steps=6))

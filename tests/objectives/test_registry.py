@@ -15,7 +15,9 @@ from arfm.objectives.registry import (
 
 
 def test_every_entry_point_offers_the_registry_s_methods():
-    from arfm.bench.protocols import BenchConfig, add_arguments
+    from arfm import config as cfg_io
+    from arfm.bench.cli import add_arguments
+    from arfm.bench.protocols import BenchConfig
     from arfm.bench.stages import PipelineConfig
     from arfm.policies.lerobot import cli as plugin_cli
     from arfm.train.config import Method, ObjectiveConfig
@@ -28,7 +30,8 @@ def test_every_entry_point_offers_the_registry_s_methods():
     )
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    assert parser.parse_args(["--protocol", "multitask"]).methods == ",".join(METHOD_NAMES)
+    args = parser.parse_args(["--protocol", "multitask"])
+    assert cfg_io.build(BenchConfig, args).methods == METHOD_NAMES
     parser = argparse.ArgumentParser()
     plugin_cli.add_arguments(parser)
     choices = next(a.choices for a in parser._actions if a.dest == "method")

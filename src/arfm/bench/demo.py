@@ -17,7 +17,6 @@ from arfm.bench.stages import (
     check_pipeline,
     lam_text,
     read_log,
-    say,
     stage_collect,
     stage_eval,
     stage_label,
@@ -130,21 +129,3 @@ def _run_demo(cfg: PipelineConfig, root: Path) -> Path:
     seconds = time.perf_counter() - started
     atomic_write_json(root / "results.json", {"config": cfg_io.to_dict(cfg), "eval": evals})
     return write_report(cfg, root, evals, labels, seconds)
-
-
-def add_arguments(parser) -> None:
-    cfg_io.add_arguments(parser, PipelineConfig, PipelineConfig())
-
-
-def run(args) -> int:
-    import sys
-
-    try:
-        cfg = cfg_io.apply_arguments(PipelineConfig(), args)
-        report = run_demo(cfg)
-    except (ValueError, FileNotFoundError, RuntimeError) as err:
-        print(f"arfm demo: error: {err}", file=sys.stderr)
-        return 2
-    say(f"done. The report is {report}")
-    say(f"  (table, plots: {report.parent}/sr_vs_noise.png, {report.parent}/training.png)")
-    return 0

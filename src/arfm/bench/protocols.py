@@ -22,6 +22,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.bench import ablation, continual, fewshot, stages
@@ -35,7 +36,6 @@ from arfm.bench.report import (
     pool,
     pool_seeds,
 )
-from arfm.core.alpha import AlphaSolverConfig
 from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
 from arfm.io import atomic_write_json, atomic_write_text, check_writable
@@ -130,20 +130,28 @@ def default_methods(protocol: str) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class BenchConfig:
-    protocol: str
-    preset: str
-    seeds: tuple[int, ...]
-    out: str
+    """One `arfm bench` invocation (every field is its option of the same name)."""
+
+    protocol: Literal[PROTOCOLS]
+    """Which experiment of the paper."""
+    preset: Literal[tuple(BENCH_PRESETS)] = "state-goal"
+    """Scale of the run (suites, demonstrations, training length, evaluation episodes)."""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Training seeds (comma-separated)."""
+    out: str = "runs/bench"
+    """Output folder (resumable: a re-run does only what is missing)."""
     methods: tuple[str, ...] = ()
-    """Methods to compare (empty: the protocol's default, :func:`default_methods`)."""
+    """Methods to compare, comma-separated (empty: every method; continual: all but fm_oracle, see default_methods); fm_oracle is the oracle reference, fm on the clean and pauses demonstrations."""
     workers: int = 2
+    """Simulation, labelling and evaluation processes."""
     progress: bool = True
-    lam: float | str | None = None
-    """ARFM's lambda instead of the preset's (a number or auto)."""
+    """Show progress bars."""
+    lam: float | Literal["auto"] | None = None
+    """ARFM's lambda instead of the preset's: a number, or auto (calibrated to target_ess); a run folder keeps the lambda it was trained with."""
     target_ess: float = 0.8
-    """lam auto: the ESS fraction an average batch gets."""
+    """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
     sequences: tuple[str, ...] = ()
-    """continual: stage sequences instead of the preset's (e.g. L30>L15+G15)."""
+    """continual: stage sequences instead of the preset's, comma-separated, e.g. L30>L15+G15,L10>L5+G5>L2+G2+O2 (suite letters L, G, O and demonstrations per task)."""
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -663,83 +671,3 @@ def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
                 continue
             plot_sr_vs_noise(root / f"sr_vs_noise_{suite}.png", cells, f"suite {suite}")
     return root / "tables.md"
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("--protocol", required=True, choices=PROTOCOLS, help="which experiment")
-    parser.add_argument(
-        "--preset", default="state-goal", choices=sorted(BENCH_PRESETS), help="scale of the run"
-    )
-    parser.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
-    parser.add_argument(
-        "--methods",
-        default="",
-        help=f"methods, comma-separated (default: {','.join(METHOD_NAMES)}; continual: all but "
-        "fm_oracle); fm_oracle: the oracle reference, fm on the clean and pauses demonstrations",
-    )
-    parser.add_argument("--out", default="runs/bench", help="output folder (resumable)")
-    parser.add_argument(
-        "--lam", type=cfg_io.field_parser(AlphaSolverConfig, "lam"), default=None,
-        help="ARFM's lambda instead of the preset's: a number, or auto (calibrated to "
-        "--target_ess); a run folder keeps the lambda it was trained with",
-    )  # fmt: skip
-    parser.add_argument(
-        "--target_ess", type=float, default=0.8,
-        help="--lam auto: the ESS fraction of softmax(alpha R) that an average batch gets",
-    )  # fmt: skip
-    parser.add_argument(
-        "--sequences", default="",
-        help="continual: stage sequences instead of the preset's, comma-separated, e.g. "
-        "'L30>L15+G15,L10>L5+G5>L2+G2+O2' (suite letters L, G, O; demonstrations per task)",
-    )  # fmt: skip
-    parser.add_argument("--workers", type=int, default=2, help="simulation/labelling processes")
-    parser.add_argument(
-        "--dry_run", action="store_true", help="list what would run and what is done"
-    )
-    parser.add_argument(
-        "--report_only",
-        action="store_true",
-        help="only rebuild tables.md, results.json and the plots from the evaluation JSONs "
-        "under --out (e.g. the committed results/ copy of a run)",
-    )
-    parser.add_argument("--no_progress", action="store_true", help="no progress bars")
-
-
-def parse_seeds(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(s) for s in text.split(",") if s.strip())
-    except ValueError:
-        raise ValueError(
-            f"--seeds must be integers separated by commas, e.g. 0,1,2; got {text!r}"
-        ) from None
-
-
-def run(args) -> int:
-    import sys
-
-    try:
-        cfg = BenchConfig(
-            protocol=args.protocol,
-            preset=args.preset,
-            seeds=parse_seeds(args.seeds),
-            out=args.out,
-            methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
-            workers=args.workers,
-            progress=not args.no_progress,
-            lam=args.lam,
-            target_ess=args.target_ess,
-            sequences=tuple(q.strip() for q in args.sequences.split(",") if q.strip()),
-        )
-        if args.dry_run:
-            check_bench(cfg)
-            items = plan(cfg)
-            for item in items:
-                print(f"  [{'done' if item['done'] else 'todo'}] {item['what']}")
-            print(f"{sum(i['done'] for i in items)} of {len(items)} done")
-            return 0
-        path = write_tables(cfg, None) if args.report_only else run_bench(cfg)
-    except (ValueError, FileNotFoundError, RuntimeError) as err:
-        print(f"arfm bench: error: {err}", file=sys.stderr)
-        return 2
-    print(f"[arfm bench] done: {path}")
-    return 0

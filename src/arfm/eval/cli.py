@@ -18,8 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from arfm import __version__
-from arfm.config import field_docs
-from arfm.envs.cli import comma_list
+from arfm.config import comma_list, field_docs
 from arfm.envs.suites import SUITES
 from arfm.eval.config import RunnerConfig
 from arfm.io import atomic_write_json
