@@ -150,24 +150,38 @@ def add_arguments(
     skip=(),
     required=(),
     extra_help: dict[str, str] | None = None,
+    aliases: dict[str, str] | None = None,
+    no_default=(),
+    positional=(),
 ) -> None:
     """Add ``--a.b.c`` options for every leaf field of ``cls`` (default: keep the config's).
 
     The help text is the field's docstring (plus ``extra_help[name]``, e.g. the choices). A
     boolean option may be given without a value (``--overwrite`` is ``--overwrite true``).
-    ``required`` names fields without a default that must be given.
+    ``required`` names fields without a default that must be given; ``aliases`` maps further
+    option strings (e.g. an old spelling) to the field they set; ``no_default`` names fields
+    whose default --help does not show (one that the command fills in otherwise);
+    ``positional`` fields are given without a flag, in that order (``arfm lerobot-plugin SRC DST``).
     """
     extra_help = extra_help or {}
+    more: dict[str, list[str]] = {}
+    for flag, name in (aliases or {}).items():
+        more.setdefault(name, []).append(flag)
     for name, tp, doc in iter_leaves(cls):
         if name in skip:
             continue
         parse, metavar = leaf_parser(tp)
         help_text = " ".join(t for t in (doc, extra_help.get(name, "")) if t)
-        if defaults is not None and name not in required:
+        shown = name not in (*required, *no_default, *positional)
+        if defaults is not None and shown:
             help_text += f" (default: {_shown(get_path(defaults, name))})"
         flag = {"nargs": "?", "const": True} if tp is bool else {}
+        if name in positional:
+            parser.add_argument(name, type=parse, metavar=name.upper(), help=help_text)
+            continue
         parser.add_argument(
             f"--{name}",
+            *more.get(name, ()),
             dest=name,
             type=parse,
             metavar=metavar,

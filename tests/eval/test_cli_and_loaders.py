@@ -5,7 +5,7 @@ import json
 import pytest
 
 from arfm.cli import main
-from arfm.eval.loaders import CHECKPOINT_LOADERS, load_checkpoint, register_checkpoint_loader
+from arfm.eval.loaders import load_checkpoint
 
 pytestmark = pytest.mark.sim
 
@@ -33,7 +33,9 @@ def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
         (["--suite", "tiny", "--policy", "expert", "--noise", "0,-1"], "sigma must be"),
         (["--suite", "tiny", "--policy", "expert", "--image_size", "3"], "image_size must be"),
         (["--suite", "tiny", "--checkpoint", "/nonexistent/run"], "no checkpoint at"),
-        (["--suite", "tiny", "--checkpoint", "x", "--loader", "lerobot"], "no checkpoint loader"),
+        (["--suite", "tiny"], "give either --policy expert|random or --checkpoint CKPT"),
+        (["--suite", "tiny", "--policy", "expert", "--checkpoint", "x"], "give either --policy"),
+        (["--policy", "expert"], "--suite is needed with --policy"),
     ],
 )
 def test_eval_bad_arguments_name_the_problem(tmp_path, capsys, args, message):
@@ -56,21 +58,24 @@ def test_eval_refuses_an_unwritable_output_before_evaluating(tmp_path, capsys, m
     assert "cannot write r.json into" in capsys.readouterr().err
 
 
-def test_eval_needs_a_policy_or_a_checkpoint(tmp_path):
-    with pytest.raises(SystemExit):
-        main(["eval", "--suite", "tiny", "--out", str(tmp_path / "r.json")])
+def test_eval_options_are_the_runner_config_fields_and_old_spellings_work(tmp_path):
+    import argparse
 
+    from arfm import config as cfg_io
+    from arfm.eval.cli import EvalOptions, add_arguments
+    from arfm.eval.config import RunnerConfig
 
-def test_loader_registry(monkeypatch):
-    monkeypatch.setitem(CHECKPOINT_LOADERS, "dummy", "x")
-    with pytest.raises(ValueError, match="module:function"):
-        register_checkpoint_loader("bad", "no_colon")
-    register_checkpoint_loader("dummy", "tests.eval.test_cli_and_loaders:_dummy_loader")
-    assert load_checkpoint("ckpt", loader="dummy", device="cpu", seed=3) == ("ckpt", "cpu", 3)
-
-
-def _dummy_loader(checkpoint, *, device, seed):
-    return (str(checkpoint), device, seed)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(
+        ["--out", "r.json", "--suite", "tiny", "--policy", "expert", "--videos", "2",
+         "--video_dir", "v", "--video_size", "128", "--noise", "0,0.1"]
+    )  # fmt: skip
+    assert cfg_io.build(EvalOptions, args) == EvalOptions("r.json", "expert", noise=(0.0, 0.1))
+    runner = cfg_io.build(RunnerConfig, args, {"noise_std": 0.0})
+    assert (runner.video_episodes, runner.video_dir, runner.video_size) == (2, "v", 128)
+    with pytest.raises(SystemExit):  # --out is required
+        parser.parse_args(["--policy", "expert"])
 
 
 @pytest.mark.slow

@@ -32,10 +32,12 @@ def test_every_entry_point_offers_the_registry_s_methods():
     add_arguments(parser)
     args = parser.parse_args(["--protocol", "multitask"])
     assert cfg_io.build(BenchConfig, args).methods == METHOD_NAMES
+    choices = typing.get_args(typing.get_type_hints(plugin_cli.PluginOptions)["method"])
+    assert choices == PLUGIN_METHODS == ("fm", "rwr", "arfm")
     parser = argparse.ArgumentParser()
     plugin_cli.add_arguments(parser)
-    choices = next(a.choices for a in parser._actions if a.dest == "method")
-    assert tuple(choices) == PLUGIN_METHODS == ("fm", "rwr", "arfm")
+    with pytest.raises(SystemExit):
+        parser.parse_args(["src", "dst", "--method", "reinbot"])
     for name in METHOD_NAMES:
         assert ObjectiveConfig(method=name).build().name == name
 

@@ -13,12 +13,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from arfm import __version__
-from arfm.config import comma_list, field_docs
+from arfm import config as cfg_io
 from arfm.envs.suites import SUITES
 from arfm.eval.config import RunnerConfig
 from arfm.io import atomic_write_json
@@ -26,112 +26,75 @@ from arfm.io import atomic_write_json
 POLICIES = ("expert", "random")
 
 
-def noise_list(text: str) -> tuple[float, ...]:
-    """``"0,0.1"`` -> ``(0.0, 0.1)``."""
-    try:
-        values = tuple(float(v) for v in comma_list(text))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"--noise takes comma-separated numbers: {err}") from err
-    if not values:
-        raise argparse.ArgumentTypeError("--noise needs at least one sigma, e.g. --noise 0,0.1")
-    return values
+@dataclass(frozen=True)
+class EvalOptions:
+    """What ``arfm eval`` evaluates and where it writes (the runner's settings are RunnerConfig's)."""
+
+    out: str = ""
+    """Results JSON to write."""
+    policy: Literal[POLICIES] | None = None
+    """A reference policy: the scripted expert, or random (or give --checkpoint)."""
+    checkpoint: str | None = None
+    """A trained policy: a checkpoint folder, or the --out folder of `arfm train` (pi0_mini, reinbot, lerobot:pi0|pi05|smolvla)."""
+    device: str = "auto"
+    """Torch device of a learned policy (auto: cuda when there is one, else cpu)."""
+    noise: tuple[float, ...] = (0.0,)
+    """Action-noise sigmas, comma-separated, one evaluation each (docs/benchmark.md)."""
+    threads: int | None = None
+    """CPU threads of PyTorch for the policy (none: the cores the load leaves free)."""
+
+
+#: Spellings from before the options were generated, kept: (option, its field).
+ALIASES = {"--videos": "video_episodes"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    doc = field_docs(RunnerConfig)
-    d = RunnerConfig()
-    parser.add_argument(
-        "--suite",
-        default=None,
-        metavar="SUITE",
-        help=f"{doc['suite']} One of: {', '.join(SUITES)}. Default with --checkpoint: the suite "
-        "(and tasks) the policy was trained on.",
+    cfg_io.add_arguments(parser, EvalOptions, EvalOptions(), required=("out",))
+    cfg_io.add_arguments(
+        parser,
+        RunnerConfig,
+        RunnerConfig(),
+        skip={"noise_std"},  # --noise: one evaluation per sigma
+        extra_help={
+            "suite": f"One of: {', '.join(SUITES)}. Needed with --policy; default with "
+            "--checkpoint: the suite (and tasks) the policy was trained on.",
+            "image_size": "Default with --checkpoint: the policy's.",
+            "video_episodes": "(Old spelling: --videos.)",
+        },
+        aliases=ALIASES,
+        no_default=("suite",),
     )
-    which = parser.add_mutually_exclusive_group(required=True)
-    which.add_argument(
-        "--policy", choices=POLICIES, help="A reference policy: the scripted expert, or random."
-    )
-    which.add_argument(
-        "--checkpoint",
-        metavar="CKPT",
-        help="A trained policy: a checkpoint folder, or the --out folder of `arfm train`.",
-    )
-    parser.add_argument(
-        "--loader",
-        default="arfm",
-        help="Checkpoint loader (arfm.eval.loaders.CHECKPOINT_LOADERS). Default arfm: any "
-        "checkpoint of `arfm train` (pi0_mini, reinbot, lerobot:pi0|pi05|smolvla).",
-    )
-    parser.add_argument("--device", default="cpu", help="Torch device of a learned policy.")
-    parser.add_argument(
-        "--noise",
-        type=noise_list,
-        default=(0.0,),
-        metavar="S1,S2",
-        help="Action-noise sigmas, one evaluation each (docs/benchmark.md). Default 0.",
-    )
-    parser.add_argument(
-        "--episodes_per_task",
-        type=int,
-        default=d.episodes_per_task,
-        metavar="N",
-        help=f"{doc['episodes_per_task']} Default {d.episodes_per_task}.",
-    )
-    parser.add_argument("--out", required=True, metavar="FILE", help="Results JSON to write.")
-    parser.add_argument(
-        "--tasks", type=comma_list, default=None, metavar="T1,T2", help=doc["tasks"]
-    )
-    parser.add_argument("--n_envs", type=int, default=None, metavar="N", help=doc["n_envs"])
-    parser.add_argument(
-        "--workers", type=int, default=d.workers, help=f"{doc['workers']} Default {d.workers}."
-    )
-    parser.add_argument(
-        "--n_action_steps", type=int, default=None, metavar="N", help=doc["n_action_steps"]
-    )
-    parser.add_argument("--max_steps", type=int, default=None, metavar="N", help=doc["max_steps"])
-    parser.add_argument(
-        "--image_size",
-        type=int,
-        default=None,
-        metavar="S",
-        help=f"{doc['image_size']} Default: the policy's, else {d.image_size}.",
-    )
-    parser.add_argument("--seed", type=int, default=d.seed, help=f"{doc['seed']} Default {d.seed}.")
-    parser.add_argument(
-        "--threads", type=int, default=None, metavar="N",
-        help="CPU threads of PyTorch for the policy (default: the cores the load leaves free)",
-    )  # fmt: skip
-    parser.add_argument("--videos", type=int, default=0, metavar="K", help=doc["video_episodes"])
-    parser.add_argument("--video_dir", default=None, metavar="DIR", help=doc["video_dir"])
 
 
-def build_policy(args: argparse.Namespace) -> tuple[Any, str, int | None]:
+def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str, int | None]:
     """The policy to evaluate, a name for it, and the image size it expects (None: any).
 
     With a checkpoint and no --suite, ``args.suite`` and ``args.tasks`` become those of the
     policy's training data.
     """
-    if args.checkpoint is not None:
+    if (opts.policy is None) == (opts.checkpoint is None):
+        raise ValueError("give either --policy expert|random or --checkpoint CKPT")
+    if opts.checkpoint is not None:
         from arfm.eval.loaders import load_checkpoint
 
-        loaded = load_checkpoint(
-            args.checkpoint, loader=args.loader, device=args.device, seed=args.seed
-        )
-        if args.suite is None:
+        seed = getattr(args, "seed", RunnerConfig().seed)
+        loaded = load_checkpoint(opts.checkpoint, device=opts.device, seed=seed)
+        if not hasattr(args, "suite"):
             if loaded.suite is None:
                 raise ValueError(
                     "--suite is needed: the checkpoint's training data does not say its suite"
                 )
             args.suite = loaded.suite
-            args.tasks = args.tasks or loaded.tasks
-        return loaded.policy, str(args.checkpoint), loaded.image_size
-    if args.suite is None:
+            if getattr(args, "tasks", None) is None:
+                args.tasks = loaded.tasks
+        return loaded.policy, str(opts.checkpoint), loaded.image_size
+    if not hasattr(args, "suite"):
         raise ValueError("--suite is needed with --policy")
     from arfm.eval.policies import ExpertPolicy, RandomPolicy
 
-    if args.policy == "expert":
+    if opts.policy == "expert":
         return ExpertPolicy(), "expert", None
-    return RandomPolicy(seed=args.seed), "random", None
+    return RandomPolicy(seed=getattr(args, "seed", RunnerConfig().seed)), "random", None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -140,48 +103,40 @@ def run(args: argparse.Namespace) -> int:
     from arfm.locks import OutputBusyError, OutputLock
     from arfm.threads import configure_threads
 
-    out = Path(args.out)
     try:
-        configure_threads(args.threads)
+        opts = cfg_io.build(EvalOptions, args)
+        if not opts.noise:
+            raise ValueError("--noise needs at least one sigma, e.g. --noise 0,0.1")
+        out = Path(opts.out)
+        configure_threads(opts.threads)
         if out.is_dir():
             raise ValueError(f"--out {out} is a directory; give the path of a JSON file")
-        policy, name, policy_image_size = build_policy(args)
-        image_size = args.image_size or policy_image_size or RunnerConfig().image_size
-        config = RunnerConfig(
-            suite=args.suite,
-            tasks=args.tasks,
-            episodes_per_task=args.episodes_per_task,
-            noise_std=args.noise[0],
-            n_action_steps=args.n_action_steps,
-            max_steps=args.max_steps,
-            n_envs=args.n_envs,
-            workers=args.workers,
-            image_size=image_size,
-            seed=args.seed,
-            video_episodes=args.videos,
-            video_dir=args.video_dir,
+        policy, name, policy_image_size = build_policy(opts, args)
+        image_size = RunnerConfig().image_size if policy_image_size is None else policy_image_size
+        config = cfg_io.build(
+            RunnerConfig, args, {"noise_std": opts.noise[0], "image_size": image_size}
         )
-        for sigma in args.noise:
+        for sigma in opts.noise:
             replace(config, noise_std=sigma)  # validate every sigma before the first run
         check_writable(out.parent, out.name)
-        if args.video_dir:
-            check_writable(args.video_dir, "videos")
+        if config.video_dir:
+            check_writable(config.video_dir, "videos")
         lock = OutputLock(out, "arfm eval", file=True).acquire()
     except (ValueError, FileNotFoundError, OutputBusyError) as err:
         print(f"arfm eval: error: {err}", file=sys.stderr)
         return 2
     runs = []
     with lock, Runner(config) as runner:
-        for sigma in args.noise:
+        for sigma in opts.noise:
             result = runner.run(policy, noise_std=sigma)
             runs.append(result)
             _print_run(result)
             payload = {
                 "arfm_version": __version__,
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "suite": args.suite,
+                "suite": config.suite,
                 "policy": name,
-                "noise": list(args.noise),
+                "noise": list(opts.noise),
                 "runs": runs,
             }
             # Rewritten after every noise level, so a long evaluation keeps what it finished.

@@ -1,21 +1,12 @@
-"""Checkpoint loaders: how ``arfm eval --checkpoint CKPT`` turns a checkpoint into a policy.
-
-A loader is a function ``(checkpoint: Path, *, device: str, seed: int) -> LoadedPolicy``,
-registered in :data:`CHECKPOINT_LOADERS` by name as ``"module:function"`` (imported only when
-used, so registering costs nothing). A new kind of checkpoint (e.g. a LeRobot pi0) adds one
-entry here or calls :func:`register_checkpoint_loader`.
+"""How ``arfm eval --checkpoint CKPT`` turns a checkpoint into a policy: :func:`load_checkpoint`,
+for every checkpoint ``arfm train`` writes (pi0_mini, its ReinboT variant, LeRobot's pi0 / pi05 /
+smolvla) and for LeRobot pretrained folders.
 """
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 from typing import Any, NamedTuple
-
-#: Loader name -> "module:function" of a checkpoint loader.
-CHECKPOINT_LOADERS: dict[str, str] = {
-    "arfm": "arfm.eval.loaders:load_trained",
-}
 
 
 class LoadedPolicy(NamedTuple):
@@ -29,34 +20,24 @@ class LoadedPolicy(NamedTuple):
     tasks: tuple[str, ...] | None = None
 
 
-def register_checkpoint_loader(name: str, target: str) -> None:
-    """Register ``target`` ("module:function") as the checkpoint loader called ``name``."""
-    if ":" not in target:
-        raise ValueError(f"a loader target is 'module:function', got {target!r}")
-    CHECKPOINT_LOADERS[name] = target
+def torch_device(name: str) -> str:
+    """A --device value: ``auto`` is cuda when there is a GPU, else cpu; others as given."""
+    if name != "auto":
+        return name
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def load_checkpoint(
-    checkpoint: str | Path, *, loader: str = "arfm", device: str = "cpu", seed: int = 0
-) -> LoadedPolicy:
-    """The evaluation policy stored at ``checkpoint``, loaded by the loader named ``loader``;
-    ``seed`` seeds its sampling noise."""
-    if loader not in CHECKPOINT_LOADERS:
-        raise ValueError(
-            f"no checkpoint loader {loader!r}; registered loaders: {', '.join(CHECKPOINT_LOADERS)}"
-        )
-    module, function = CHECKPOINT_LOADERS[loader].split(":")
-    load = getattr(importlib.import_module(module), function)
-    return load(Path(checkpoint), device=device, seed=seed)
-
-
-def load_trained(checkpoint: Path, *, device: str, seed: int) -> LoadedPolicy:
-    """A checkpoint of ``arfm train`` (a checkpoint folder, or a run's output folder for its
-    newest checkpoint) — pi0_mini, its ReinboT variant or a LeRobot pi0 / pi05 / smolvla, as the
-    folder says; also a LeRobot pretrained folder from elsewhere (then --suite is needed) — through :class:`arfm.eval.learned.FlowPolicyAdapter`."""
+def load_checkpoint(checkpoint: str | Path, *, device: str = "cpu", seed: int = 0) -> LoadedPolicy:
+    """The evaluation policy stored at ``checkpoint`` (a checkpoint folder, or a run's output
+    folder for its newest checkpoint) — pi0_mini, its ReinboT variant or a LeRobot pi0 / pi05 /
+    smolvla, as the folder says; also a LeRobot pretrained folder from elsewhere (then --suite is
+    needed) — through :class:`arfm.eval.learned.FlowPolicyAdapter`; ``seed`` seeds its sampling
+    noise."""
     from arfm.eval.learned import load_adapter
 
-    adapter, train_config = load_adapter(checkpoint, seed=seed, device=device)
+    adapter, train_config = load_adapter(Path(checkpoint), seed=seed, device=torch_device(device))
     config = adapter.policy.config
     suite, tasks = training_suite(train_config) if train_config is not None else (None, None)
     image_size = config.image_size if config.obs_mode == "pixels" else None
