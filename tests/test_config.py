@@ -1,4 +1,5 @@
 import argparse
+import dataclasses
 from dataclasses import dataclass, field
 
 import pytest
@@ -104,3 +105,29 @@ def test_invalid_values_are_refused_at_construction():
             build_config(parser.parse_args(["--preset", "tiny", *argv]))
     with pytest.raises(ValueError, match="unknown preset"):
         build_config(parser.parse_args(["--preset", "huge"]))
+
+
+def test_a_config_saved_with_the_flat_objective_fields_loads_and_the_old_options_work():
+    from arfm.objectives.arfm import ARFMConfig
+    from arfm.objectives.rwr import RWRConfig
+
+    want = TrainConfig(
+        objective=dataclasses.replace(
+            TrainConfig().objective, rwr=RWRConfig(0.25), arfm=ARFMConfig(True)
+        )
+    )
+    saved = cfg_io.to_dict(want)
+    del saved["objective"]["rwr"], saved["objective"]["arfm"]
+    saved["objective"].update(rwr_beta=0.25, paper_exp_energy=True)  # the layout before
+    assert cfg_io.from_dict(TrainConfig, saved) == want
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    old = build_config(
+        parser.parse_args(["--objective.rwr_beta", "0.25", "--objective.paper_exp_energy", "true"])
+    )
+    new = build_config(
+        parser.parse_args(
+            ["--objective.rwr.beta", "0.25", "--objective.arfm.paper_exp_energy", "true"]
+        )
+    )
+    assert old == new and old.objective.rwr.beta == 0.25 and old.objective.arfm.paper_exp_energy

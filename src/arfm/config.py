@@ -279,7 +279,10 @@ def to_dict(config: object) -> dict[str, Any]:
 
 
 def from_dict[T](cls: type[T], data: dict[str, Any]) -> T:
-    """Build a nested config from ``to_dict`` output; unknown keys raise ValueError."""
+    """Build a nested config from ``to_dict`` output; unknown keys raise ValueError. A class
+    with a ``migrate(data) -> data`` classmethod rewrites older layouts first."""
+    if hasattr(cls, "migrate"):
+        data = cls.migrate(data)
     hints = _resolved_types(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)

@@ -46,9 +46,9 @@ PROTOCOLS = ("multitask", "perturbation", "fewshot", "continual", "ablation")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BenchPreset:
-    """The scale of a bench run."""
+    """The scale of a bench run (built by keyword)."""
 
     suites: tuple[str, ...]
     """Suites, each trained and evaluated on its own."""
@@ -79,13 +79,13 @@ class BenchPreset:
 BENCH_PRESETS: dict[str, BenchPreset] = {
     # For tests: seconds.
     "ci": BenchPreset(
-        ("tiny",),
-        3,
-        32,
-        "tiny",
-        6,
-        1.0,
-        2,
+        suites=("tiny",),
+        episodes_per_task=3,
+        image_size=32,
+        train_preset="tiny",
+        steps=6,
+        lam=1.0,
+        eval_episodes_per_task=2,
         fewshot_suite="tiny",
         fewshot_k=(1, 2),
         continual=("G2>G1+O1",),
@@ -93,13 +93,13 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
     ),
     # The demo's four goal tasks at the demo's scale, for several seeds.
     "state-goal4": BenchPreset(
-        ("goal",),
-        30,
-        32,
-        "demo",
-        1000,
-        1.0,
-        20,
+        suites=("goal",),
+        episodes_per_task=30,
+        image_size=32,
+        train_preset="demo",
+        steps=1000,
+        lam=1.0,
+        eval_episodes_per_task=20,
         tasks=("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3"),
     ),
     # The comparison with the ranking reward: the full goal and object suites, 35 demonstrations
@@ -108,15 +108,47 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
     # per cell. lambda = 10 from training diagnostics only (results/bench/lambda_calibration.json):
     # (4e^2 - 2e) * sigma_L^2 / sigma_R of a calibration run, so that alpha* is on average RWR's
     # fixed alpha = 1 / beta = 1 and arfm vs rwr compares adaptive with fixed at equal strength.
-    "state-go": BenchPreset(("goal", "object"), 35, 32, "bench", 8000, 10.0, 20),
+    "state-go": BenchPreset(
+        suites=("goal", "object"),
+        episodes_per_task=35,
+        image_size=32,
+        train_preset="bench",
+        steps=8000,
+        lam=10.0,
+        eval_episodes_per_task=20,
+    ),
     # The few-shot and continual protocols (and a three-suite perturbation run): long, goal and
     # object, 35 demonstrations per task, the bench training preset at 4000 steps, where the
     # learning curve's oracle gap (31 points) is as wide as at 8000, for half the cost.
-    "state-lgo": BenchPreset(("long", "goal", "object"), 35, 32, "bench", 4000, 10.0, 20),
+    "state-lgo": BenchPreset(
+        suites=("long", "goal", "object"),
+        episodes_per_task=35,
+        image_size=32,
+        train_preset="bench",
+        steps=4000,
+        lam=10.0,
+        eval_episodes_per_task=20,
+    ),
     # One whole suite, state mode: about an hour on 2 CPU cores.
-    "state-goal": BenchPreset(("goal",), 20, 32, "demo", 1000, 1.0, 20),
+    "state-goal": BenchPreset(
+        suites=("goal",),
+        episodes_per_task=20,
+        image_size=32,
+        train_preset="demo",
+        steps=1000,
+        lam=1.0,
+        eval_episodes_per_task=20,
+    ),
     # The three disjoint suites, state mode: a few hours on 2 CPU cores.
-    "state": BenchPreset(("goal", "object", "long"), 30, 32, "demo", 2000, 1.0, 30),
+    "state": BenchPreset(
+        suites=("goal", "object", "long"),
+        episodes_per_task=30,
+        image_size=32,
+        train_preset="demo",
+        steps=2000,
+        lam=1.0,
+        eval_episodes_per_task=30,
+    ),
 }
 
 

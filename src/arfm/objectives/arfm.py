@@ -23,6 +23,14 @@ from arfm.core.weights import arfm_weights
 
 
 @dataclass(frozen=True)
+class ARFMConfig:
+    """arfm's settings beside Algorithm 1's (``--objective.arfm.paper_exp_energy``)."""
+
+    paper_exp_energy: bool = False
+    """Weight by softmax(alpha* exp(R)) as Algorithm 2 prints it instead of softmax(alpha* R) (docs/algorithm.md calls it a typo)."""
+
+
+@dataclass(frozen=True)
 class AdaptiveReinforcedFlowMatching:
     solver: AlphaSolverConfig = field(default_factory=AlphaSolverConfig)
     """lambda, alpha range, bisection iterations and tolerance of Algorithm 1."""

@@ -58,12 +58,12 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec(
             "rwr",
             "reward-weighted regression: softmax(R*/beta) with a fixed temperature beta",
-            lambda c: RewardWeightedRegression(beta=c.rwr_beta),
+            lambda c: RewardWeightedRegression(beta=c.rwr.beta),
         ),
         MethodSpec(
             "arfm",
             "ARFM: softmax(alpha* R*), alpha* from Algorithm 1 every step",
-            lambda c: AdaptiveReinforcedFlowMatching(c.solver, c.paper_exp_energy),
+            lambda c: AdaptiveReinforcedFlowMatching(c.solver, c.arfm.paper_exp_energy),
         ),
         MethodSpec(
             "reinbot",

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.train.config import METHODS, TrainConfig
+from arfm.train.config import METHODS, MOVED_OBJECTIVE_FIELDS, TrainConfig
 from arfm.train.presets import PRESETS, get_preset
 
 #: Short options for the fields set most often: --steps is --run.steps, and so on.
@@ -56,7 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             default=argparse.SUPPRESS, help=helps[dotted].replace("%", "%%"),
         )  # fmt: skip
     full = parser.add_argument_group("all options of the run (defaults come from the preset)")
-    cfg_io.add_arguments(full, TrainConfig, skip={"preset", "lerobot.kind", *SHORTCUTS.values()})
+    cfg_io.add_arguments(
+        full,
+        TrainConfig,
+        skip={"preset", "lerobot.kind", *SHORTCUTS.values()},
+        aliases={  # spellings from before the objective's sections
+            f"--objective.{old}": f"objective.{section}.{name}"
+            for old, (section, name) in MOVED_OBJECTIVE_FIELDS.items()
+        },
+    )
 
 
 def build_config(args: argparse.Namespace) -> TrainConfig:

@@ -12,7 +12,9 @@ from typing import Literal
 
 from arfm.core.alpha import AlphaSolverConfig
 from arfm.objectives import Objective
+from arfm.objectives.arfm import ARFMConfig
 from arfm.objectives.registry import METHOD_NAMES, get_method
+from arfm.objectives.rwr import RWRConfig
 from arfm.policies.lerobot.config import LeRobotConfig
 from arfm.policies.pi0_mini import Pi0MiniConfig
 from arfm.policies.reinbot import ReinboTConfig
@@ -102,6 +104,13 @@ class OptimConfig:
             raise ValueError(f"optim.ema_decay must be in (0, 1), got {self.ema_decay}")
 
 
+#: Flat objective fields of configurations saved before the nesting: old key -> (section, field).
+MOVED_OBJECTIVE_FIELDS = {
+    "rwr_beta": ("rwr", "beta"),
+    "paper_exp_energy": ("arfm", "paper_exp_energy"),
+}
+
+
 @dataclass(frozen=True)
 class ObjectiveConfig:
     """How the per-sample flow-matching losses are weighted, and what is added to them."""
@@ -110,12 +119,22 @@ class ObjectiveConfig:
     """fm (pi0: uniform), fm_oracle (fm on the clean and pauses demonstrations only: an oracle reference that needs recorded corruption profiles), rwr (softmax(R / beta)), arfm (softmax(alpha* R), adaptive) or reinbot (uniform, plus ReinboT's return-to-go head and gated fusion)."""
     solver: AlphaSolverConfig = field(default_factory=AlphaSolverConfig)
     """Algorithm 1's settings (arfm)."""
-    rwr_beta: float = 1.0
-    """RWR temperature beta (alpha = 1 / beta)."""
-    paper_exp_energy: bool = False
-    """arfm: weight by softmax(alpha* exp(R)) as Algorithm 2 prints (docs/algorithm.md calls it a typo)."""
+    rwr: RWRConfig = field(default_factory=RWRConfig)
+    """rwr's temperature."""
+    arfm: ARFMConfig = field(default_factory=ARFMConfig)
+    """arfm's settings beside Algorithm 1's."""
     reinbot: ReinboTConfig = field(default_factory=ReinboTConfig)
     """ReinboT's RTG tokens, expectile regression and fusion (reinbot)."""
+
+    @classmethod
+    def migrate(cls, data: dict) -> dict:
+        """A saved ``objective`` section in today's layout (run by :func:`arfm.config.from_dict`,
+        so train_config.json files written before keep loading and resuming)."""
+        data = dict(data)
+        for old, (section, name) in MOVED_OBJECTIVE_FIELDS.items():
+            if old in data:
+                data[section] = {**data.get(section, {}), name: data.pop(old)}
+        return data
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -41,10 +41,13 @@ class _ArfmForward:
     def __init__(self, config, **kwargs):
         with self._backbone(config):  # the wrapped LeRobot policy's __init__, next in the MRO
             super().__init__(config, **kwargs)
+        from arfm.objectives.rwr import RWRConfig
         from arfm.train.config import ObjectiveConfig
 
         self._arfm_objective = ObjectiveConfig(
-            method=config.arfm_method, solver=config.arfm_solver(), rwr_beta=config.arfm_rwr_beta
+            method=config.arfm_method,
+            solver=config.arfm_solver(),
+            rwr=RWRConfig(beta=config.arfm_rwr_beta),
         ).build()
         self._arfm_labels = None
         if objective_state(self._arfm_objective) is not None:
