@@ -223,7 +223,7 @@ def plan(spec: Spec) -> list[dict]:
                         eval_path(spec.root, seq, method, seed, i, s) for s in seen(stages_, i)
                     ]
                     run = run_dir(spec.root, seq, method, seed, i)
-                    trained = _trained(run, spec.base(stage.suites[0], seed).steps)
+                    trained = stages.trained(run, spec.base(stage.suites[0], seed).steps)
                     done = trained or all(p.is_file() for p in evals)
                     items.append(
                         {"what": f"train {seq} {method} seed {seed} stage {i + 1}", "done": done}
@@ -236,15 +236,6 @@ def plan(spec: Spec) -> list[dict]:
                             }
                         )
     return items
-
-
-def _trained(run: Path, steps: int) -> bool:
-    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
-
-    try:
-        return checkpoint_step(resolve_checkpoint(run)) >= steps
-    except FileNotFoundError:
-        return False
 
 
 def prepare_data(spec: Spec) -> None:

@@ -300,7 +300,7 @@ def plan(cfg: BenchConfig) -> list[dict]:
                 items.append(
                     {
                         "what": f"train {suite} {method} seed {seed}",
-                        "done": evaluated or _trained(run, BENCH_PRESETS[cfg.preset].steps),
+                        "done": evaluated or stages.trained(run, BENCH_PRESETS[cfg.preset].steps),
                     }
                 )
                 for sigma in cfg.noise:
@@ -359,15 +359,6 @@ def summarise_run(run: Path, path: Path) -> dict | None:
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, out)
     return out
-
-
-def _trained(run: Path, steps: int) -> bool:
-    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
-
-    try:
-        return checkpoint_step(resolve_checkpoint(run)) >= steps
-    except FileNotFoundError:
-        return False
 
 
 def check_bench(cfg: BenchConfig) -> None:

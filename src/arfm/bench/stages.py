@@ -179,6 +179,16 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     )
 
 
+def trained(run: Path, steps: int) -> bool:
+    """Whether the run folder holds a checkpoint at ``steps`` or beyond (no file is read)."""
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
+
+    try:
+        return checkpoint_step(resolve_checkpoint(run)) >= steps
+    except FileNotFoundError:
+        return False
+
+
 def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> None:
     from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
     from arfm.train.loop import Trainer
