@@ -490,9 +490,7 @@ def _gap_ratio(by: dict, method: str, seeds: list, noises: list[str]) -> float:
 
 def tables(cfg: BenchConfig, results: dict) -> str:
     suites = list(results)
-    parts = [
-        f"# arfm bench: {cfg.protocol}, preset {cfg.preset}, seeds {', '.join(map(str, cfg.seeds))}\n"
-    ]
+    parts = [head(cfg)[:-1]]  # the parts are joined by newlines
     parts.append("Success rate in percent over all seeds' evaluation episodes, 95% Wilson interval in "
                  "brackets, ± the standard deviation between training seeds.\n")  # fmt: skip
     clean = {m: {s: pool(list(results[s][m]["0"].values())) for s in suites} for m in cfg.methods}
