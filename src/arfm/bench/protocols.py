@@ -1,6 +1,7 @@
 """`arfm bench`: the paper's experiments (docs/benchmark.md): multi-task, action perturbation,
-few-shot (:mod:`arfm.bench.fewshot`), continual learning (:mod:`arfm.bench.continual`) and the
-lambda / M ablation (:mod:`arfm.bench.ablation`).
+few-shot (:mod:`arfm.bench.fewshot`), continual learning (:mod:`arfm.bench.continual`), the
+lambda / M ablation (:mod:`arfm.bench.ablation`), and where the quality signal enters training
+(batch weights or the sampler, :mod:`arfm.bench.sampling`).
 
 For every suite of a bench preset: one quality-diverse dataset (collected and labelled once);
 for every (method, training seed): one pi0_mini run on it (reinbot: pi0_mini's ReinboT variant);
@@ -25,7 +26,7 @@ from pathlib import Path
 from typing import Literal
 
 from arfm import config as cfg_io
-from arfm.bench import ablation, continual, fewshot, stages
+from arfm.bench import ablation, continual, fewshot, sampling, stages
 from arfm.bench.report import (
     grid_table,
     markdown_table,
@@ -42,7 +43,7 @@ from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHOD_NAMES, check_methods
 
-PROTOCOLS = ("multitask", "perturbation", "fewshot", "continual", "ablation")
+PROTOCOLS = ("multitask", "perturbation", "fewshot", "continual", "ablation", "sampling")
 PERTURBATION_NOISE = (0.1, 0.2, 0.3)
 
 
@@ -213,27 +214,31 @@ class BenchConfig:
             return ablation.NOISE
         if self.protocol == "fewshot":
             return fewshot.NOISE
+        if self.protocol == "sampling":
+            return sampling.NOISE
         if self.protocol == "continual":
             return (continual.NOISE,)
         return (0.0,) if self.protocol == "multitask" else (0.0, *PERTURBATION_NOISE)
 
     @property
     def suites(self) -> tuple[str, ...]:
-        """The suites of the run: the preset's (the ablation: its first; few-shot: the preset's
+        """The suites of the run: the preset's (ablation, sampling: its first; few-shot: the preset's
         few-shot suite; continual: those its sequences use)."""
         p = BENCH_PRESETS[self.preset]
         if self.protocol == "fewshot":
             return (p.fewshot_suite,)
         if self.protocol == "continual":
             return tuple(continual.demands(self.stage_sequences))
-        return p.suites[:1] if self.protocol == "ablation" else p.suites
+        return p.suites[:1] if self.protocol in ("ablation", "sampling") else p.suites
 
     @property
-    def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | None]]:
+    def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | sampling.Draw | None]]:
         """(name of the run folder, method, arm or None): what is trained per seed and suite
         (an arm sets its own pipeline options: ``arm.configure(base)``)."""
         if self.protocol == "ablation":
             return [(a.name, a.method, a) for a in ablation.arms()]
+        if self.protocol == "sampling":
+            return [(d.name, d.method, d) for d in sampling.draws()]
         if self.protocol == "fewshot":
             ks = BENCH_PRESETS[self.preset].fewshot_k
             return [(a.name, a.method, a) for a in fewshot.shots(self.methods, ks)]
@@ -337,7 +342,13 @@ def summary_path(root: Path, suite: str, method: str, seed: int) -> Path:
     return root / "eval" / suite / method / f"seed{seed}" / "train_summary.json"
 
 
-SUMMARY_KEYS = ("train/loss_mean", "train/alpha", "train/ess_frac", "train/cond_rms")
+SUMMARY_KEYS = (
+    "train/loss_mean",
+    "train/alpha",
+    "train/ess_frac",
+    "train/cond_rms",
+    "train/sampled_frac",
+)
 
 
 def summarise_run(run: Path, path: Path) -> dict | None:
@@ -627,6 +638,17 @@ def fewshot_report(cfg: BenchConfig, results: dict) -> str:
     return text + diagnostics_table(cfg)
 
 
+def sampling_report(cfg: BenchConfig, results: dict) -> str:
+    """The sampling protocol's table and plot (arfm.bench.sampling), for its one suite."""
+    suite = cfg.suites[0]
+    text = head(cfg) + f"Suite {suite}.\n\n"
+    text += sampling.sampling_table(results[suite], run_summaries(cfg, suite))
+    path = sampling.plot_sampling(Path(cfg.out) / "sampling.png", results[suite])
+    if path is not None:
+        text += f"\n\n![SR per arm]({path.name})\n"
+    return text
+
+
 def continual_report(cfg: BenchConfig) -> tuple[str, list[str], dict]:
     """The continual tables and plots (arfm.bench.continual), what is missing, the pooled SRs."""
     spec = continual_spec(cfg)
@@ -662,6 +684,8 @@ def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
             text = ablation_tables(cfg, results)
         elif cfg.protocol == "fewshot":
             text = fewshot_report(cfg, results)
+        elif cfg.protocol == "sampling":
+            text = sampling_report(cfg, results)
         else:
             text = tables(cfg, results) + diagnostics_table(cfg)
         missing = missing_results(cfg)

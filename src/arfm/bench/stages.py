@@ -52,6 +52,12 @@ class PipelineConfig:
     """Action-noise sigmas of the evaluation."""
     eval_episodes_per_task: int = 20
     """Evaluation episodes per task and noise level (fixed seeded initial states)."""
+    sampling: Literal["uniform", "advantage"] = "uniform"
+    """How training frames are drawn: uniform (the paper), or by advantage (arfm train --data.sampling)."""
+    sampling_unit: Literal["frame", "episode"] = "frame"
+    """Advantage sampling: by each frame's R* or by its episode's mean R*."""
+    sampling_temperature: float = 1.0
+    """Advantage sampling: temperature in units of the standardised advantage."""
     train_episodes_per_task: int | None = None
     """k: train on the first k episodes of each task of the dataset (few-shot; none = all)."""
     init_from: str = ""
@@ -169,7 +175,12 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     return dataclasses.replace(
         base,
         data=dataclasses.replace(
-            base.data, dataset=str(data), episodes_per_task=cfg.train_episodes_per_task
+            base.data,
+            dataset=str(data),
+            episodes_per_task=cfg.train_episodes_per_task,
+            sampling=cfg.sampling,
+            sampling_unit=cfg.sampling_unit,
+            sampling_temperature=cfg.sampling_temperature,
         ),
         objective=objective,
         optim=optim,

@@ -463,6 +463,9 @@ class Trainer:
                         metrics[key] = self.accelerator.reduce(metrics[key], reduction="mean")
                     row = {"step": done, "train/lr": learning_rate(step, cfg.optim)}
                     row.update({k: float(v) for k, v in metrics.items()})
+                    if isinstance(self.sampler, AdvantageSampler):
+                        # the share of the frames advantage sampling effectively draws from
+                        row["train/sampled_frac"] = self.sampler.effective_fraction
                     if not math.isfinite(row["train/loss"]):
                         kept = (
                             f"the checkpoint of step {self.saved_step} is intact"

@@ -15,6 +15,8 @@ whose standardised advantages happen to have a heavier upper tail does not take 
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 SEED_STRIDE = 1_000_003
@@ -89,7 +91,7 @@ class AdvantageSampler:
         )
         self.batch, self.world, self.seed = data.batch_size, world, seed
 
-    @property
+    @functools.cached_property
     def effective_fraction(self) -> float:
         """1 / (N sum p_i^2): the share of the frames the distribution effectively draws from."""
         return float(1.0 / (len(self.p) * (self.p**2).sum()))

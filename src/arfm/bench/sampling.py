@@ -1,0 +1,141 @@
+"""`arfm bench --protocol sampling`: where the quality signal enters training.
+
+The paper weights a uniformly drawn batch by softmax over its advantages. With the weights
+concentrated on the good share of the frames, a batch of 64 trains on a few frames' worth of
+gradient (ESS/B), and the oracle filter trained on fewer steps' worth of good frames stays
+ahead. The other place for the signal is the sampler: draw frames in proportion to
+exp(R* / T) (``arfm train --data.sampling advantage``; each task keeps its share of the frames),
+so that every frame of a batch is a good one and the batch stays whole. The arms:
+
+    references   fm, fm_oracle, rwr, arfm                 (the perturbation protocol's runs)
+    sampling     fm  + advantage sampling, episode unit, T in TEMPERATURES
+                 fm  + advantage sampling, frame unit, T = 1
+                 rwr + advantage sampling, episode unit, T = 1  (both places at once)
+                 arfm + advantage sampling, episode unit, T = 1
+    noise        sigma in {0, 0.2}
+    suite        the bench preset's first suite
+
+The reference arms have the names and settings of the other protocols' runs, so in the same
+``--out`` as a perturbation bench they are not trained again. Each arm is one run folder per seed
+with one evaluation JSON per noise level, like the other protocols. Outputs: ``tables.md`` (SR
+per arm at both noise levels, the fraction of the oracle gap it closes, mean ESS/B of the batch
+weights and the share of the frames the sampler draws from) and ``sampling.png``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from arfm.bench import stages
+from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool
+
+TEMPERATURES = (0.5, 1.0)
+NOISE = (0.0, 0.2)
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One arm: a method and how its frames are drawn (None: uniformly, as the paper)."""
+
+    name: str
+    method: str
+    unit: str | None = None
+    temperature: float = 1.0
+
+    def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
+        if self.unit is None:
+            return replace(base, noise=NOISE)
+        return replace(
+            base,
+            sampling="advantage",
+            sampling_unit=self.unit,
+            sampling_temperature=self.temperature,
+            noise=NOISE,
+        )
+
+    @property
+    def setting(self) -> str:
+        if self.unit is None:
+            return "uniform batches (reference)"
+        return f"advantage sampling, {self.unit} unit, T = {self.temperature:g}"
+
+
+def draws() -> list[Draw]:
+    out = [Draw(m, m) for m in ("fm", "fm_oracle", "rwr", "arfm")]
+    out += [Draw(f"fm-sample-episode-T{t:g}", "fm", "episode", t) for t in TEMPERATURES]
+    out += [
+        Draw("fm-sample-frame-T1", "fm", "frame", 1.0),
+        Draw("rwr-sample-episode-T1", "rwr", "episode", 1.0),
+        Draw("arfm-sample-episode-T1", "arfm", "episode", 1.0),
+    ]
+    return out
+
+
+def _sr(results: dict, name: str, sigma: float) -> float | None:
+    found = list(results.get(name, {}).get(f"{sigma:g}", {}).values())
+    return pool(found).sr if found else None
+
+
+def sampling_table(results: dict, summaries: dict) -> str:
+    """results: arm -> noise label -> {seed: result}; summaries: arm -> [summary per seed]."""
+    header = ["arm", "method", "frames drawn", *(f"SR σ = {s:g}" for s in NOISE)]
+    header += [*(f"gap closed σ = {s:g}" for s in NOISE), "ESS/B", "sampled share"]
+    rows = []
+    for d in draws():
+        cells = []
+        for sigma in NOISE:
+            found = list(results.get(d.name, {}).get(f"{sigma:g}", {}).values())
+            cells.append(pool(found).text() if found else "–")
+        for sigma in NOISE:
+            sr, lo, hi = (_sr(results, n, sigma) for n in (d.name, "fm", "fm_oracle"))
+            ok = None not in (sr, lo, hi) and hi > lo
+            cells.append(f"{(sr - lo) / (hi - lo):+.2f}" if ok else "–")
+        for key in ("train/ess_frac", "train/sampled_frac"):
+            mean = mean_diagnostic(summaries, d.name, key)
+            cells.append("–" if mean is None else f"{mean:.3g}")
+        rows.append([d.name, method_label(d.method), d.setting, *cells])
+    return (
+        "## Where the quality signal enters: batch weights or the sampler\n\n"
+        "SR in percent over all seeds' evaluation episodes with its 95% Wilson interval and ± the "
+        "standard deviation between seeds; gap closed: (SR − SR_fm) / (SR_fm_oracle − SR_fm) of "
+        "the pooled SRs; ESS/B: the batch weights' effective share (1 for uniform weights), "
+        "sampled share: 1 / (N Σ p²), the share of the frames the sampler draws from (1 for "
+        "uniform batches), both means over the last 10% of training and over seeds.\n\n"
+        + markdown_table(header, rows)
+    )
+
+
+def plot_sampling(path: Path, results: dict) -> Path | None:
+    """SR per arm at both noise levels (bars with 95% intervals)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = [d for d in draws() if results.get(d.name)]
+    if not arms:
+        return None
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(arms)), 3.6), dpi=120)
+    width = 0.8 / len(NOISE)
+    for j, sigma in enumerate(NOISE):
+        xs, ys, lo, hi = [], [], [], []
+        for i, d in enumerate(arms):
+            found = list(results[d.name].get(f"{sigma:g}", {}).values())
+            if not found:
+                continue
+            cell = pool(found)
+            xs.append(i + (j - (len(NOISE) - 1) / 2) * width)
+            ys.append(100 * cell.sr)
+            lo.append(100 * (cell.sr - cell.ci[0]))
+            hi.append(100 * (cell.ci[1] - cell.sr))
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=f"σ = {sigma:g}", color=f"C{j}")
+    ax.set_xticks(range(len(arms)), [d.name for d in arms], rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

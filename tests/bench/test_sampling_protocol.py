@@ -1,0 +1,76 @@
+"""The sampling protocol: its arms, their training settings, and a tiny run end to end."""
+
+import json
+
+import pytest
+
+from arfm.bench import sampling
+from arfm.bench.protocols import BenchConfig, plan, run_bench
+from arfm.bench.stages import PipelineConfig, train_config
+
+
+def test_the_plan_has_every_arm_and_the_references_keep_the_other_protocols_names():
+    cfg = BenchConfig(protocol="sampling", preset="state-go", seeds=(0, 1, 2), out="nowhere")
+    assert cfg.suites == ("goal",) and cfg.noise == (0.0, 0.2)
+    names = [d.name for d in sampling.draws()]
+    assert names[:4] == ["fm", "fm_oracle", "rwr", "arfm"]  # the perturbation runs' folders
+    assert set(names[4:]) == {
+        "fm-sample-episode-T0.5", "fm-sample-episode-T1", "fm-sample-frame-T1",
+        "rwr-sample-episode-T1", "arfm-sample-episode-T1",
+    }  # fmt: skip
+    items = [i["what"] for i in plan(cfg)]
+    for name in names:
+        for seed in (0, 1, 2):
+            assert f"train goal {name} seed {seed}" in items
+            assert f"eval goal {name} seed {seed} noise 0.2" in items
+
+
+def test_an_arm_sets_only_how_frames_are_drawn():
+    base = PipelineConfig()
+    by = {d.name: d for d in sampling.draws()}
+    ref = train_config(by["rwr"].configure(base), "d", "rwr", "o")
+    assert ref == train_config(base, "d", "rwr", "o")  # a reference trains as elsewhere
+    data = train_config(by["fm-sample-episode-T0.5"].configure(base), "d", "fm", "o").data
+    assert (data.sampling, data.sampling_unit, data.sampling_temperature) == (
+        "advantage", "episode", 0.5,
+    )  # fmt: skip
+    frame = train_config(by["fm-sample-frame-T1"].configure(base), "d", "fm", "o").data
+    assert (frame.sampling, frame.sampling_unit) == ("advantage", "frame")
+    assert frame.batch_size == data.batch_size == ref.data.batch_size
+
+
+def _result(successes):
+    return {"eval/tasks": {"t": {"successes": successes}}}
+
+
+def test_the_table_gives_the_gap_each_arm_closes():
+    results = {
+        "fm": {"0": {0: _result([1, 0, 0, 0])}},
+        "fm_oracle": {"0": {0: _result([1, 1, 1, 0])}},
+        "fm-sample-episode-T1": {"0": {0: _result([1, 1, 0, 0])}},
+    }
+    summaries = {"fm-sample-episode-T1": [{"means": {"train/sampled_frac": 0.4}}]}
+    text = sampling.sampling_table(results, summaries)
+    row = next(r for r in text.splitlines() if r.startswith("| fm-sample-episode-T1 |"))
+    # (50 - 25) / (75 - 25) = 0.5 at sigma 0; nothing at 0.2; ESS/B not logged; share 0.4
+    assert "advantage sampling, episode unit, T = 1" in row
+    assert row.endswith("| +0.50 | – | – | 0.4 |")
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeypatch):
+    monkeypatch.setattr(sampling, "TEMPERATURES", (1.0,))
+    cfg = BenchConfig(
+        protocol="sampling", preset="ci", seeds=(0,), out=str(tmp_path / "s"),
+        progress=False, workers=1,
+    )  # fmt: skip
+    text = run_bench(cfg).read_text()
+    for d in sampling.draws():
+        assert f"| {d.name} |" in text
+    assert (tmp_path / "s" / "sampling.png").stat().st_size > 0
+    log = tmp_path / "s" / "runs" / "tiny" / "fm-sample-episode-T1" / "seed0" / "train_log.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert all(0 < r["train/sampled_frac"] < 1 for r in rows)
+    uniform = tmp_path / "s" / "runs" / "tiny" / "fm" / "seed0" / "train_log.jsonl"
+    assert "train/sampled_frac" not in json.loads(uniform.read_text().splitlines()[0])
