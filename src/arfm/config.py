@@ -177,7 +177,9 @@ def add_arguments(
             help_text += f" (default: {_shown(get_path(defaults, name))})"
         flag = {"nargs": "?", "const": True} if tp is bool else {}
         if name in positional:
-            parser.add_argument(name, type=parse, metavar=name.upper(), help=help_text)
+            parser.add_argument(
+                name, type=parse, metavar=name.upper(), help=help_text.replace("%", "%%")
+            )
             continue
         parser.add_argument(
             f"--{name}",

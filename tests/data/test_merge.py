@@ -82,3 +82,19 @@ def test_a_merge_is_refused_before_anything_is_written(two_sources, tmp_path):
     with pytest.raises(ValueError, match="exists already"):
         merge_datasets([Source(str(a))], tmp_path / "m3")
     assert not list(tmp_path.glob(".m*"))  # no temporary folder left behind
+
+
+@pytest.mark.slow
+def test_video_sources_merge_into_a_video_dataset(tmp_path):
+    from tests.data.builders import metaworld_episode, write_dataset
+
+    rng = np.random.default_rng(0)
+    episodes = [metaworld_episode(rng, "open the drawer", 10, 32, 0.0, True) for _ in range(2)]
+    src = write_dataset(tmp_path / "v", episodes, fps=80, use_videos=True)
+    out = merge_datasets([Source(str(src), Selection(episodes_per_task=1))], tmp_path / "m")
+    merged, source = open_dataset(out), open_dataset(src)
+    assert merged.video_keys == source.video_keys and len(merged.episodes) == 1
+    key = "observation.images.corner"
+    got, want = read_episode(merged, 0, [key])[key], read_episode(source, 0, [key])[key]
+    assert got.shape == want.shape
+    assert np.abs(got.astype(float) - want.astype(float)).mean() < 12  # re-encoded, lossy
