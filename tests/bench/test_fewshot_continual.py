@@ -236,3 +236,16 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     run_bench(cfg)
     after = load_file(str(resolve_checkpoint(stage / "stage2") / "model.safetensors"))
     assert all((before[k] == after[k]).all() for k in before)
+    # Cut short after stage 1 (stage 2's run and evaluations gone): the next invocation keeps
+    # stage 1 as it is and trains stage 2 again from it, to the same weights.
+    import shutil
+
+    stage1 = resolve_checkpoint(stage / "stage1") / "model.safetensors"
+    mark = stage1.stat().st_mtime_ns
+    shutil.rmtree(stage / "stage2")
+    shutil.rmtree(evaluated / "stage2")
+    run_bench(cfg)
+    assert stage1.stat().st_mtime_ns == mark
+    again = load_file(str(resolve_checkpoint(stage / "stage2") / "model.safetensors"))
+    assert all((before[k] == again[k]).all() for k in before)
+    assert sorted(p.name for p in (evaluated / "stage2").iterdir()) == ["goal.json", "object.json"]
