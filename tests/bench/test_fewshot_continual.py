@@ -159,7 +159,7 @@ def test_the_fewshot_plan_has_every_method_at_every_k_and_noise():
     from arfm.bench.stages import train_config
 
     base = pipeline_config(cfg, "long", 0)
-    assert base.episodes_per_task == 30  # collected: the largest k
+    assert base.episodes_per_task == 35  # collected: the preset's, at least the largest k
     assert train_config(shot.configure(base), "d", "arfm", "o").data.episodes_per_task == 20
 
 

@@ -11,8 +11,8 @@ previous stage's final weights (its EMA weights, the ones it was evaluated with)
 optimiser and the learning-rate schedule restarted, for the preset's number of steps; after each
 stage every suite trained on so far is evaluated at σ = 0.1 (the paper's setting).
 
-Data: one dataset per suite, collected with the largest k any stage asks of it and labelled
-once; a stage's k episodes of a task are its first k (nested, the same for every method and
+Data: one dataset per suite, collected with the preset's demonstrations per task (more where a
+stage asks for more) and labelled once; a stage's k episodes of a task are its first k (nested, the same for every method and
 seed; the collector's profile rotation mixes their qualities), and a stage with several suites
 trains on one dataset merged from them (:mod:`arfm.data.merge`, under ``data/stages/``) that
 carries each suite's own labels: one labelling per suite, shared by every stage that uses it.
@@ -99,7 +99,7 @@ def folder(sequence: str) -> str:
 
 
 def demands(sequences) -> dict[str, int]:
-    """suite -> the largest k any stage asks of it (what its dataset is collected with)."""
+    """suite -> the largest k any stage asks of it (its dataset holds at least that many)."""
     need: dict[str, int] = {}
     for seq in sequences:
         for stage in parse_sequence(seq):
@@ -180,13 +180,20 @@ def check(spec: Spec) -> None:
                 f"a stage asks for {k} demonstrations per {suite} task, but "
                 f"{suite_data(spec.root, suite)} holds {collected}; use another --out"
             )
-        base = replace(spec.base(suite, spec.seeds[0]), episodes_per_task=k)
-        stages.check_pipeline(base, spec.root)
+        stages.check_pipeline(collected_config(spec, suite, k), spec.root)
     for seq in spec.sequences:
         for stage in parse_sequence(seq):
             cfg = stage_config(spec, stage, spec.seeds[0], "")
             for method in spec.methods:
                 stages.train_config(cfg, stage_data(spec.root, stage), method, spec.root)
+
+
+def collected_config(spec: Spec, suite: str, k: int) -> stages.PipelineConfig:
+    """A suite's collection: the preset's demonstrations per task, or more where a stage asks for
+    more (labelled over all of them, so that a few-shot stage's advantages are standardised over a
+    task's whole quality-diverse set, as with a real dataset of many demonstrations)."""
+    base = spec.base(suite, spec.seeds[0])
+    return replace(base, episodes_per_task=max(k, base.episodes_per_task))
 
 
 def _collected_per_task(data: Path) -> int | None:
@@ -247,7 +254,7 @@ def prepare_data(spec: Spec) -> None:
 
     for suite, k in demands(spec.sequences).items():
         data = suite_data(spec.root, suite)
-        cfg = replace(spec.base(suite, spec.seeds[0]), episodes_per_task=k)
+        cfg = collected_config(spec, suite, k)
         stages.stage_collect(replace(cfg, seed=0), data)
         stages.stage_label(cfg, data)
     for seq in spec.sequences:

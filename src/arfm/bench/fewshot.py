@@ -1,15 +1,16 @@
 """`arfm bench --protocol fewshot`: learning from k demonstrations per task.
 
     units  every method of the bench at k in the preset's grid (the paper: 10, 20, 30)
-    data   the preset's few-shot suite (the long-horizon ``long``), collected once with max(k)
-           demonstrations per task and labelled once
+    data   the preset's few-shot suite (the long-horizon ``long``), collected once with the
+           preset's demonstrations per task (at least max(k)) and labelled once
     noise  sigma in {0.10, 0.15, 0.20}
 
 The k demonstrations of a task are its first k episodes in collection order. The collector
 assigns corruption profiles in a fixed rotation, offset by task and collection seed, so the first
 k of a task mix qualities; the order is the same for every method and training seed, and the
 selections are nested (the 10 are inside the 20). The labels are the whole dataset's (advantages
-standardised per task over all its episodes), shared by every k. Each (method, k, seed) is one run
+standardised per task over all its episodes, as in a real dataset of many demonstrations of
+which a few are used), shared by every k. Each (method, k, seed) is one run
 folder ``runs/<suite>/<method>-k<k>/seed<s>`` with one evaluation JSON per noise level, so the run
 resumes per unit and ``--report_only`` rebuilds the tables from the JSONs.
 """

@@ -256,8 +256,10 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
         out=cfg.out,
         suite=suite,
         tasks=p.suite_tasks.get(suite, p.tasks),
-        # few-shot: the largest k (the first k of a task are its k demonstrations)
-        episodes_per_task=max(p.fewshot_k) if cfg.protocol == "fewshot" else p.episodes_per_task,
+        # few-shot: at least the largest k (the first k of a task are its k demonstrations)
+        episodes_per_task=max(p.episodes_per_task, *p.fewshot_k)
+        if cfg.protocol == "fewshot"
+        else p.episodes_per_task,
         image_size=p.image_size,
         preset=p.train_preset,
         steps=p.steps,
