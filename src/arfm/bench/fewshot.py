@@ -21,7 +21,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from arfm.bench import stages
-from arfm.bench.report import Cell, grid_table, markdown_table, plot_sr_vs_noise, pool, pool_seeds
+from arfm.bench.report import (
+    Cell,
+    grid_table,
+    markdown_table,
+    method_label,
+    plot_sr_vs_noise,
+    pool,
+    pool_seeds,
+)
 
 NOISE = (0.1, 0.15, 0.2)
 
@@ -68,7 +76,7 @@ def fewshot_tables(results: dict, methods, ks, suite: str) -> str:
     header = ["method"] + [f"{k}-shot σ = {s:g}" for k in order for s in NOISE]
     rows = []
     for m in methods:
-        row = [m]
+        row = [method_label(m)]
         for k in order:
             for s in NOISE:
                 found = list(results.get(f"{m}-k{k}", {}).get(f"{s:g}", {}).values())
