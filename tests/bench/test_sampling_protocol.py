@@ -25,6 +25,15 @@ def test_the_plan_has_every_arm_and_the_references_keep_the_other_protocols_name
             assert f"eval goal {name} seed {seed} noise 0.2" in items
 
 
+def test_the_suite_of_a_one_suite_protocol_can_be_chosen_among_the_presets():
+    cfg = BenchConfig(protocol="sampling", preset="state-go", out="x", suite="object")
+    assert cfg.suites == ("object",)
+    with pytest.raises(ValueError, match="preset state-go has the suites goal, object"):
+        BenchConfig(protocol="sampling", preset="state-go", out="x", suite="long")
+    with pytest.raises(ValueError, match="an option of --protocol ablation and sampling"):
+        BenchConfig(protocol="perturbation", preset="state-go", out="x", suite="goal")
+
+
 def test_an_arm_sets_only_how_frames_are_drawn():
     base = PipelineConfig()
     by = {d.name: d for d in sampling.draws()}

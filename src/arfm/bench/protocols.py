@@ -183,6 +183,8 @@ class BenchConfig:
     """ARFM's lambda instead of the preset's: a number, or auto (calibrated to target_ess); a run folder keeps the lambda it was trained with."""
     target_ess: float = 0.8
     """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
+    suite: str | None = None
+    """ablation, sampling: the suite to run on, one of the preset's (none: its first)."""
     sequences: tuple[str, ...] = ()
     """continual: stage sequences instead of the preset's, comma-separated, e.g. L30>L15+G15,L10>L5+G5>L2+G2+O2 (suite letters L, G, O and demonstrations per task)."""
 
@@ -200,6 +202,14 @@ class BenchConfig:
         check_methods(self.methods)
         if self.sequences and self.protocol != "continual":
             raise ValueError("--sequences is an option of --protocol continual")
+        if self.suite is not None:
+            if self.protocol not in ("ablation", "sampling"):
+                raise ValueError("--suite is an option of --protocol ablation and sampling")
+            if self.suite not in BENCH_PRESETS[self.preset].suites:
+                raise ValueError(
+                    f"--suite {self.suite}: preset {self.preset} has the suites "
+                    f"{', '.join(BENCH_PRESETS[self.preset].suites)}"
+                )
         for seq in self.stage_sequences if self.protocol == "continual" else ():
             continual.parse_sequence(seq)
 
@@ -222,14 +232,16 @@ class BenchConfig:
 
     @property
     def suites(self) -> tuple[str, ...]:
-        """The suites of the run: the preset's (ablation, sampling: its first; few-shot: the preset's
+        """The suites of the run: the preset's (ablation, sampling: --suite or its first; few-shot: the preset's
         few-shot suite; continual: those its sequences use)."""
         p = BENCH_PRESETS[self.preset]
         if self.protocol == "fewshot":
             return (p.fewshot_suite,)
         if self.protocol == "continual":
             return tuple(continual.demands(self.stage_sequences))
-        return p.suites[:1] if self.protocol in ("ablation", "sampling") else p.suites
+        if self.protocol in ("ablation", "sampling"):
+            return (self.suite,) if self.suite else p.suites[:1]
+        return p.suites
 
     @property
     def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | sampling.Draw | None]]:
