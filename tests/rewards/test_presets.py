@@ -27,13 +27,21 @@ def quick(**kwargs) -> LabelConfig:
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_paper_preset_reproduces_the_golden_labels(tmp_path, name):
-    """The literal table, bit for bit as the labeller wrote it before the presets existed."""
+    """The literal table as the labeller wrote it before the presets existed: integer columns
+    bit for bit, float columns to the last few bits. numpy's elementwise exp / log and SIMD
+    reductions round differently on different CPUs (measured: at most 1.1e-16, one unit in the
+    last place, on 54 float values of the two tables between the machine that wrote them and an
+    AMD EPYC), so bit-for-bit floats would test the machine, not the labeller."""
     expected = pq.read_table(GOLDEN / f"{name}.parquet")
     got = make(name, tmp_path / name)
     assert got.column_names == expected.column_names
     for column in expected.column_names:
         a, b = got.column(column).to_numpy(), expected.column(column).to_numpy()
-        assert a.dtype == b.dtype and np.array_equal(a, b), column
+        assert a.dtype == b.dtype, column
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15, err_msg=column)
+        else:
+            assert np.array_equal(a, b), column
 
 
 def _slowed(ep: Episode, factor: int) -> Episode:
