@@ -131,3 +131,12 @@ def test_a_config_saved_with_the_flat_objective_fields_loads_and_the_old_options
         )
     )
     assert old == new and old.objective.rwr.beta == 0.25 and old.objective.arfm.paper_exp_energy
+
+
+def test_the_policy_to_train_is_policy_type_as_in_lerobot_train_and_policy_still_works():
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    new = build_config(parser.parse_args(["--policy.type", "lerobot:pi05", "--lerobot.tiny", "1"]))
+    old = build_config(parser.parse_args(["--policy", "lerobot:pi05", "--lerobot.tiny", "1"]))
+    assert new == old and new.lerobot.kind == "pi05" and new.policy_name == "lerobot:pi05"
+    assert build_config(parser.parse_args(["--policy.type", "pi0_mini"])).lerobot.kind == ""

@@ -33,9 +33,9 @@ def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
         (["--suite", "tiny", "--policy", "expert", "--noise", "0,-1"], "sigma must be"),
         (["--suite", "tiny", "--policy", "expert", "--image_size", "3"], "image_size must be"),
         (["--suite", "tiny", "--checkpoint", "/nonexistent/run"], "no checkpoint at"),
-        (["--suite", "tiny"], "give either --policy expert|random or --checkpoint CKPT"),
-        (["--suite", "tiny", "--policy", "expert", "--checkpoint", "x"], "give either --policy"),
-        (["--policy", "expert"], "--suite is needed with --policy"),
+        (["--suite", "tiny"], "give either --reference expert|random or --checkpoint CKPT"),
+        (["--suite", "tiny", "--reference", "expert", "--checkpoint", "x"], "give either"),
+        (["--policy", "expert"], "--suite is needed with --reference"),  # the earlier spelling
     ],
 )
 def test_eval_bad_arguments_name_the_problem(tmp_path, capsys, args, message):
@@ -68,10 +68,12 @@ def test_eval_options_are_the_runner_config_fields_and_old_spellings_work(tmp_pa
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(
-        ["--out", "r.json", "--suite", "tiny", "--policy", "expert", "--videos", "2",
+        ["--out", "r.json", "--suite", "tiny", "--reference", "expert", "--videos", "2",
          "--video_dir", "v", "--video_size", "128", "--noise", "0,0.1"]
     )  # fmt: skip
     assert cfg_io.build(EvalOptions, args) == EvalOptions("r.json", "expert", noise=(0.0, 0.1))
+    old = parser.parse_args(["--out", "r.json", "--policy", "random"])  # the earlier spelling
+    assert cfg_io.build(EvalOptions, old).reference == "random"
     runner = cfg_io.build(RunnerConfig, args, {"noise_std": 0.0})
     assert (runner.video_episodes, runner.video_dir, runner.video_size) == (2, "v", 128)
     with pytest.raises(SystemExit):  # --out is required

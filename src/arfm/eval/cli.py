@@ -1,6 +1,6 @@
 """``arfm eval``: success rates of a policy on a suite at one or more action-noise levels.
 
-    arfm eval --suite SUITE (--policy expert|random | --checkpoint CKPT) --noise 0,0.1,0.2
+    arfm eval --suite SUITE (--reference expert|random | --checkpoint CKPT) --noise 0,0.1,0.2
               --episodes_per_task 50 --out results.json [--n_envs 10] [--workers 1]
               [--n_action_steps N] [--videos K --video_dir DIR]
 
@@ -32,8 +32,8 @@ class EvalOptions:
 
     out: str = ""
     """Results JSON to write."""
-    policy: Literal[POLICIES] | None = None
-    """A reference policy: the scripted expert, or random (or give --checkpoint)."""
+    reference: Literal[POLICIES] | None = None
+    """A reference policy to evaluate: the scripted expert, or random (or give --checkpoint); --policy is the earlier spelling."""
     checkpoint: str | None = None
     """A trained policy: a checkpoint folder, or the --out folder of `arfm train` (pi0_mini, reinbot, lerobot:pi0|pi05|smolvla)."""
     device: str = "auto"
@@ -49,14 +49,16 @@ ALIASES = {"--videos": "video_episodes"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    cfg_io.add_arguments(parser, EvalOptions, EvalOptions(), required=("out",))
+    cfg_io.add_arguments(
+        parser, EvalOptions, EvalOptions(), required=("out",), aliases={"--policy": "reference"}
+    )
     cfg_io.add_arguments(
         parser,
         RunnerConfig,
         RunnerConfig(),
         skip={"noise_std"},  # --noise: one evaluation per sigma
         extra_help={
-            "suite": f"One of: {', '.join(SUITES)}. Needed with --policy; default with "
+            "suite": f"One of: {', '.join(SUITES)}. Needed with --reference; default with "
             "--checkpoint: the suite (and tasks) the policy was trained on.",
             "image_size": "Default with --checkpoint: the policy's.",
             "video_episodes": "(Old spelling: --videos.)",
@@ -72,8 +74,8 @@ def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str,
     With a checkpoint and no --suite, ``args.suite`` and ``args.tasks`` become those of the
     policy's training data.
     """
-    if (opts.policy is None) == (opts.checkpoint is None):
-        raise ValueError("give either --policy expert|random or --checkpoint CKPT")
+    if (opts.reference is None) == (opts.checkpoint is None):
+        raise ValueError("give either --reference expert|random or --checkpoint CKPT")
     if opts.checkpoint is not None:
         from arfm.eval.loaders import load_checkpoint
 
@@ -89,10 +91,10 @@ def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str,
                 args.tasks = loaded.tasks
         return loaded.policy, str(opts.checkpoint), loaded.image_size
     if not hasattr(args, "suite"):
-        raise ValueError("--suite is needed with --policy")
+        raise ValueError("--suite is needed with --reference")
     from arfm.eval.policies import ExpertPolicy, RandomPolicy
 
-    if opts.policy == "expert":
+    if opts.reference == "expert":
         return ExpertPolicy(), "expert", None
     return RandomPolicy(seed=getattr(args, "seed", RunnerConfig().seed)), "random", None
 

@@ -8,7 +8,7 @@ Hugging Face hub on first use. :func:`check_libero` says so when they are missin
     results = evaluate_libero("runs/pi0-arfm/checkpoints/last-dir", suite="libero_10",
                               n_episodes=50, noise_std=0.2, seed=1000)
 
-The policy is a LeRobot pretrained folder (what ``arfm train --policy lerobot:...`` and
+The policy is a LeRobot pretrained folder (what ``arfm train --policy.type lerobot:...`` and
 ``lerobot-train`` save); it runs through LeRobot's ``eval_policy_all`` unchanged, and the only
 thing arfm adds is :class:`NoisyActions` around each vectorised environment: every executed
 action gets N(0, sigma^2) per dimension and is clipped to the action space's bounds.

@@ -19,7 +19,7 @@ class LiberoOptions:
     """What `arfm libero` evaluates (LeRobot's LIBERO environments; needs LIBERO installed)."""
 
     checkpoint: str = ""
-    """LeRobot pretrained folder (arfm train --policy lerobot:..., or lerobot-train's pretrained_model)."""
+    """LeRobot pretrained folder (arfm train --policy.type lerobot:..., or lerobot-train's pretrained_model)."""
     suite: str = "libero_10"
     """LIBERO suite: libero_spatial, libero_object, libero_goal, libero_10, libero_90."""
     noise: tuple[float, ...] = (0.0,)

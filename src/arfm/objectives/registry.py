@@ -36,7 +36,7 @@ class MethodSpec:
     policy: str = "pi0_mini"
     """The built-in policy it trains: pi0_mini, or reinbot (pi0_mini's ReinboT variant)."""
     lerobot: bool = True
-    """Available with LeRobot's policies (arfm train --policy lerobot:..., the lerobot-train
+    """Available with LeRobot's policies (arfm train --policy.type lerobot:..., the lerobot-train
     plugin)."""
     plugin: bool = True
     """Available inside lerobot-train (which reads LeRobot's data loader: no profile selection)."""

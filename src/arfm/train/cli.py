@@ -41,11 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no_progress", action="store_true", help="no progress bar")
     short = parser.add_argument_group("common options (shortcuts of the dotted ones below)")
     short.add_argument(
-        "--policy", dest="lerobot.kind", type=policy_kind, default=argparse.SUPPRESS,
-        metavar="|".join(POLICIES),
-        help="the policy to train: pi0_mini (built in; --method reinbot: its ReinboT variant) or "
-        "a LeRobot policy (with --policy.path DIR for a pretrained folder, or --lerobot.tiny "
-        "true for a tiny offline one); default pi0_mini",
+        "--policy.type", "--policy", dest="lerobot.kind", type=policy_kind,
+        default=argparse.SUPPRESS, metavar="|".join(POLICIES),
+        help="the policy to train, as lerobot-train's --policy.type: pi0_mini (built in; "
+        "--method reinbot: its ReinboT variant; its options are --policy.*) or a LeRobot policy "
+        "(with --policy.path DIR for a pretrained folder, or --lerobot.tiny true for a tiny "
+        "offline one); default pi0_mini. --policy is the earlier spelling",
     )  # fmt: skip
     helps = {name: doc for name, _, doc in cfg_io.iter_leaves(TrainConfig)}
     parsers = {name: cfg_io.leaf_parser(tp) for name, tp, _ in cfg_io.iter_leaves(TrainConfig)}

@@ -185,7 +185,7 @@ class TrainConfig:
     policy: Pi0MiniConfig = field(default_factory=Pi0MiniConfig)
     """The pi0_mini architecture (reinbot adds objective.reinbot to it)."""
     lerobot: LeRobotConfig = field(default_factory=LeRobotConfig)
-    """A LeRobot pi0 / pi05 / smolvla to train instead of pi0_mini (--policy lerobot:KIND)."""
+    """A LeRobot pi0 / pi05 / smolvla to train instead of pi0_mini (--policy.type lerobot:KIND)."""
     data: DataConfig = field(default_factory=DataConfig)
     """Dataset and batches."""
     optim: OptimConfig = field(default_factory=OptimConfig)

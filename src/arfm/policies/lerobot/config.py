@@ -11,7 +11,7 @@ Kind = Literal["", "pi0", "pi05", "smolvla"]
 
 @dataclass(frozen=True)
 class LeRobotConfig:
-    """A LeRobot flow policy in arfm's loop (``arfm train --policy lerobot:pi0 --policy.path DIR``)."""
+    """A LeRobot flow policy in arfm's loop (``arfm train --policy.type lerobot:pi0 --policy.path DIR``)."""
 
     kind: Kind = ""
     """pi0, pi05 or smolvla (empty: train the built-in pi0_mini instead)."""
@@ -44,7 +44,7 @@ class LeRobotConfig:
             raise ValueError("lerobot.tiny builds a new random model: leave lerobot.path empty")
         if (self.path or self.tiny) and not self.kind:
             raise ValueError(
-                "set the policy kind: --policy lerobot:pi0|lerobot:pi05|lerobot:smolvla"
+                "set the policy kind: --policy.type lerobot:pi0|lerobot:pi05|lerobot:smolvla"
             )
         for value, name in (
             (self.chunk_size, "chunk_size"),
