@@ -98,8 +98,9 @@ def merge_datasets(sources: Sequence[Source], out: str | Path, progress: bool = 
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
         plan = _write_frames(sources, metas, kept, tmp, progress)
+        merged = open_dataset(tmp)
         if all(c is not None for c in collections):
-            _write_collection(tmp, sources, collections, plan)
+            _write_collection(tmp, merged, sources, collections, plan)
         (tmp / MERGE_FILE).write_text(
             json.dumps(
                 {
@@ -119,7 +120,7 @@ def merge_datasets(sources: Sequence[Source], out: str | Path, progress: bool = 
             + "\n"
         )
         if labels is not None:
-            _write_labels(tmp, labels, plan)
+            _write_labels(tmp, merged, labels, plan)
         os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -224,8 +225,9 @@ def _write_frames(sources, metas, kept, tmp: Path, progress: bool) -> list[_Plac
     return placed
 
 
-def _write_collection(tmp: Path, sources, collections: list[dict], plan: list[_Placed]) -> None:
-    merged = open_dataset(tmp)
+def _write_collection(
+    tmp: Path, merged, sources, collections: list[dict], plan: list[_Placed]
+) -> None:
     task_of = {text: i for i, text in merged.tasks.items()}
     by_source = [{int(e["episode_index"]): e for e in c.get("episodes", ())} for c in collections]
     episodes = []
@@ -260,10 +262,11 @@ def _write_collection(tmp: Path, sources, collections: list[dict], plan: list[_P
     (tmp / COLLECTION_FILE).write_text(json.dumps(record, indent=2) + "\n")
 
 
-def _write_labels(tmp: Path, labels: list[tuple[pa.Table, dict]], plan: list[_Placed]) -> None:
+def _write_labels(
+    tmp: Path, merged, labels: list[tuple[pa.Table, dict]], plan: list[_Placed]
+) -> None:
     from arfm.data.labels import dataset_fingerprint, write_labels
 
-    merged = open_dataset(tmp)
     task_of = {text: i for i, text in merged.tasks.items()}
     parts = []
     for p in plan:

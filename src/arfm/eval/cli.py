@@ -76,10 +76,10 @@ def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str,
     """
     if (opts.reference is None) == (opts.checkpoint is None):
         raise ValueError("give either --reference expert|random or --checkpoint CKPT")
+    seed = getattr(args, "seed", RunnerConfig().seed)
     if opts.checkpoint is not None:
         from arfm.eval.loaders import load_checkpoint
 
-        seed = getattr(args, "seed", RunnerConfig().seed)
         loaded = load_checkpoint(opts.checkpoint, device=opts.device, seed=seed)
         if not hasattr(args, "suite"):
             if loaded.suite is None:
@@ -96,7 +96,7 @@ def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str,
 
     if opts.reference == "expert":
         return ExpertPolicy(), "expert", None
-    return RandomPolicy(seed=getattr(args, "seed", RunnerConfig().seed)), "random", None
+    return RandomPolicy(seed=seed), "random", None
 
 
 def run(args: argparse.Namespace) -> int:
