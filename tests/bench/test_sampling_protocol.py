@@ -25,6 +25,20 @@ def test_the_plan_has_every_arm_and_the_references_keep_the_other_protocols_name
             assert f"eval goal {name} seed {seed} noise 0.2" in items
 
 
+def test_methods_split_the_arms_between_processes():
+    def names(methods):
+        cfg = BenchConfig(protocol="sampling", preset="state-go", out="x", methods=methods)
+        return cfg.names
+
+    fm = names(("fm",))
+    assert fm == ["fm", "fm-sample-episode-T0.5", "fm-sample-episode-T1", "fm-sample-frame-T1"]
+    rest = names(("fm_oracle", "rwr", "arfm"))
+    assert set(rest) == {"fm_oracle", "rwr", "arfm", "rwr-sample-episode-T1", "arfm-sample-episode-T1"}
+    assert sorted(fm + rest) == sorted(names(()))  # disjoint methods: every arm once
+    ablation = BenchConfig(protocol="ablation", preset="state-go", out="x", methods=("rwr",))
+    assert ablation.names == ["rwr"]
+
+
 def test_the_suite_of_a_one_suite_protocol_can_be_chosen_among_the_presets():
     cfg = BenchConfig(protocol="sampling", preset="state-go", out="x", suite="object")
     assert cfg.suites == ("object",)

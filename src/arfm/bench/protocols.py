@@ -174,7 +174,7 @@ class BenchConfig:
     out: str = "runs/bench"
     """Output folder (resumable: a re-run does only what is missing)."""
     methods: tuple[str, ...] = ()
-    """Methods to compare, comma-separated (empty: every method; continual: all but fm_oracle, see default_methods); fm_oracle is the oracle reference, fm on the clean and pauses demonstrations."""
+    """Methods to compare, comma-separated (empty: every method; continual: all but fm_oracle, see default_methods; ablation, sampling: the arms of these methods); fm_oracle is the oracle reference, fm on the clean and pauses demonstrations."""
     workers: int = 2
     """Simulation, labelling and evaluation processes."""
     progress: bool = True
@@ -247,10 +247,12 @@ class BenchConfig:
     def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | sampling.Draw | None]]:
         """(name of the run folder, method, arm or None): what is trained per seed and suite
         (an arm sets its own pipeline options: ``arm.configure(base)``)."""
+        # ablation, sampling: --methods keeps the arms of those methods (two processes can
+        # share the arms of one run by disjoint --methods)
         if self.protocol == "ablation":
-            return [(a.name, a.method, a) for a in ablation.arms()]
+            return [(a.name, a.method, a) for a in ablation.arms() if a.method in self.methods]
         if self.protocol == "sampling":
-            return [(d.name, d.method, d) for d in sampling.draws()]
+            return [(d.name, d.method, d) for d in sampling.draws() if d.method in self.methods]
         if self.protocol == "fewshot":
             ks = BENCH_PRESETS[self.preset].fewshot_k
             return [(a.name, a.method, a) for a in fewshot.shots(self.methods, ks)]
