@@ -33,7 +33,13 @@ def test_methods_split_the_arms_between_processes():
     fm = names(("fm",))
     assert fm == ["fm", "fm-sample-episode-T0.5", "fm-sample-episode-T1", "fm-sample-frame-T1"]
     rest = names(("fm_oracle", "rwr", "arfm"))
-    assert set(rest) == {"fm_oracle", "rwr", "arfm", "rwr-sample-episode-T1", "arfm-sample-episode-T1"}
+    assert set(rest) == {
+        "fm_oracle",
+        "rwr",
+        "arfm",
+        "rwr-sample-episode-T1",
+        "arfm-sample-episode-T1",
+    }
     assert sorted(fm + rest) == sorted(names(()))  # disjoint methods: every arm once
     ablation = BenchConfig(protocol="ablation", preset="state-go", out="x", methods=("rwr",))
     assert ablation.names == ["rwr"]
