@@ -176,9 +176,14 @@ def add_arguments(
         if defaults is not None and shown:
             help_text += f" (default: {_shown(get_path(defaults, name))})"
         flag = {"nargs": "?", "const": True} if tp is bool else {}
-        if name in positional:
+        if name in positional:  # optional on the parser; the command says what it needs
             parser.add_argument(
-                name, type=parse, metavar=name.upper(), help=help_text.replace("%", "%%")
+                name,
+                type=parse,
+                nargs="?",
+                default=argparse.SUPPRESS,
+                metavar=name.upper(),
+                help=help_text.replace("%", "%%"),
             )
             continue
         parser.add_argument(

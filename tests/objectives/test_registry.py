@@ -51,14 +51,17 @@ def test_the_specs_say_where_a_method_runs():
         get_method("ppo")
 
 
-def test_solver_defaults_are_written_once():
-    from arfm.core.alpha import AlphaSolverConfig
-    from arfm.policies.lerobot.plugin.configuration_arfm import _ArfmFields
+def test_the_plugin_section_nests_the_objectives_own_configs():
+    """One definition of the solver's and rwr's settings: the plugin's section holds the very
+    configs arfm train's --objective.* holds (their defaults are written once, there)."""
+    import typing
 
-    solver, fields = AlphaSolverConfig(), _ArfmFields()
-    assert (
-        fields.arfm_lam,
-        fields.arfm_alpha_min,
-        fields.arfm_alpha_max,
-        fields.arfm_target_ess,
-    ) == (solver.lam, solver.alpha_min, solver.alpha_max, solver.target_ess)
+    from arfm.policies.lerobot.plugin import PluginObjective
+    from arfm.train.config import ObjectiveConfig
+
+    section, objective = (
+        typing.get_type_hints(PluginObjective),
+        typing.get_type_hints(ObjectiveConfig),
+    )
+    assert section["solver"] is objective["solver"] and section["rwr"] is objective["rwr"]
+    assert PluginObjective(method="rwr").objective() == ObjectiveConfig(method="rwr")

@@ -22,10 +22,10 @@ def tiny_cli(root: Path, out: Path, method: str = "arfm", steps: int = 3, lam="5
         str(LEROBOT_TRAIN),
         "--policy.discover_packages_path=arfm.policies.lerobot.plugin",
         "--policy.type=arfm_pi0",
-        "--policy.arfm_tiny=true",
-        f"--policy.arfm_method={method}",
-        f"--policy.arfm_labels={root}",
-        f"--policy.arfm_lam={lam}",
+        "--policy.arfm.tiny=true",
+        f"--policy.arfm.method={method}",
+        f"--policy.arfm.labels={root}",
+        f"--policy.arfm.solver.lam={lam}",
         "--policy.chunk_size=8",
         "--policy.n_action_steps=8",
         "--policy.max_action_dim=8",
@@ -62,8 +62,8 @@ def test_lerobot_train_runs_arfm_through_the_plugin(camera_dataset, tmp_path):
     assert len(re.findall(r"arfm_lam:", log)) >= 3, log[-3000:]
     ckpt = out / "checkpoints" / "000003" / "pretrained_model"
     config = json.loads((ckpt / "config.json").read_text())
-    assert config["type"] == "arfm_pi0" and config["arfm_method"] == "arfm"
-    assert config["arfm_lam"] == "auto"
+    assert config["type"] == "arfm_pi0" and config["arfm"]["method"] == "arfm"
+    assert config["arfm"]["solver"]["lam"] == "auto"
 
     # The checkpoint loads back through LeRobot's registry with the plugin imported.
     from lerobot.policies.factory import get_policy_class
@@ -71,7 +71,7 @@ def test_lerobot_train_runs_arfm_through_the_plugin(camera_dataset, tmp_path):
     import arfm.policies.lerobot.plugin  # noqa: F401  (registers the types)
 
     policy = get_policy_class("arfm_pi0").from_pretrained(ckpt)
-    assert policy.config.arfm_tiny and policy.config.chunk_size == 8
+    assert policy.config.arfm.tiny and policy.config.chunk_size == 8
     # ... and arfm's loader reads lerobot-train's folder too (e.g. for `arfm eval`, `arfm libero`).
     from arfm.policies.lerobot import load
 
@@ -99,14 +99,14 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     from arfm.core.weights import arfm_weights
     from arfm.data.labels import LabelTable
     from arfm.policies.lerobot.factory import dataset_metadata
-    from arfm.policies.lerobot.plugin import ArfmPI0Config
+    from arfm.policies.lerobot.plugin import ArfmPI0Config, PluginObjective
     from arfm.policies.lerobot.plugin.modeling_arfm import ArfmPI0Policy
     from arfm.policies.lerobot.plugin.processor_arfm import make_arfm_pi0_pre_post_processors
 
     meta = dataset_metadata(camera_dataset)
     features = dataset_to_policy_features(meta.features)
     config = ArfmPI0Config(
-        arfm_tiny=True, arfm_labels=str(camera_dataset), chunk_size=8,
+        arfm=PluginObjective(tiny=True, labels=str(camera_dataset)), chunk_size=8,
         n_action_steps=8, max_action_dim=8, max_state_dim=8, image_resolution=(32, 32),
         device="cpu",
         input_features={k: f for k, f in features.items() if k != "action"},
@@ -128,16 +128,20 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     w, stats = arfm_weights(adv, per_sample.detach())
     torch.testing.assert_close(loss, (w * per_sample).sum())
     assert logs["arfm_alpha"] == pytest.approx(float(stats["alpha"]))
-    with pytest.raises(ValueError, match="arfm_labels"):
-        ArfmPI0Config(arfm_method="rwr")
+    with pytest.raises(ValueError, match=r"--policy\.arfm\.labels=DATA_ROOT"):
+        ArfmPI0Config(arfm=PluginObjective(method="rwr"))
 
 
 def test_lam_auto_state_is_saved_with_the_weights_and_optional_on_load(camera_dataset, tmp_path):
-    from arfm.policies.lerobot.plugin import ArfmPI0Config
+    from arfm.core.alpha import AlphaSolverConfig
+    from arfm.policies.lerobot.plugin import ArfmPI0Config, PluginObjective
     from arfm.policies.lerobot.plugin.modeling_arfm import ArfmPI0Policy
 
+    section = PluginObjective(
+        tiny=True, labels=str(camera_dataset), solver=AlphaSolverConfig(lam="auto")
+    )
     config = ArfmPI0Config(
-        arfm_tiny=True, arfm_labels=str(camera_dataset), arfm_lam="auto", chunk_size=8,
+        arfm=section, chunk_size=8,
         n_action_steps=8, max_action_dim=8, max_state_dim=8, device="cpu",
     )  # fmt: skip
     policy = ArfmPI0Policy(config)
@@ -156,25 +160,25 @@ def test_lam_auto_state_is_saved_with_the_weights_and_optional_on_load(camera_da
     fresh.load_state_dict(stock, strict=True)
     assert float(fresh.model.arfm_lam_state.weight) == 0.0
     with pytest.raises(ValueError, match="target_ess"):
-        ArfmPI0Config(arfm_lam="auto", arfm_target_ess=1.5, arfm_method="fm")
+        AlphaSolverConfig(lam="auto", target_ess=1.5)
 
 
 def test_convert_names_the_plugin_type(tmp_path):
-    from arfm.policies.lerobot.plugin import convert
+    from arfm.policies.lerobot.plugin import PluginObjective, convert
 
     src = tmp_path / "pi0_base"
     src.mkdir()
     (src / "config.json").write_text(json.dumps({"type": "pi0", "chunk_size": 50}))
     (src / "model.safetensors").write_bytes(b"weights")
-    dst = convert(src, tmp_path / "arfm_pi0", arfm_labels="/data/libero")
+    section = PluginObjective(labels="/data/libero")
+    dst = convert(src, tmp_path / "arfm_pi0", section)
     config = json.loads((dst / "config.json").read_text())
-    assert config == {"type": "arfm_pi0", "chunk_size": 50, "arfm_labels": "/data/libero"}
+    assert config == {"type": "arfm_pi0", "chunk_size": 50, "arfm": section.to_dict()}
+    assert config["arfm"]["labels"] == "/data/libero" and config["arfm"]["method"] == "arfm"
     assert (dst / "model.safetensors").is_symlink()
     assert (dst / "model.safetensors").read_bytes() == b"weights"
     with pytest.raises(FileExistsError):
         convert(src, dst)
-    with pytest.raises(ValueError, match="arfm_"):
-        convert(src, tmp_path / "other", labels="x")
 
 
 def test_cli_prepares_a_folder_for_lerobot_train(tmp_path, capsys):
@@ -185,17 +189,89 @@ def test_cli_prepares_a_folder_for_lerobot_train(tmp_path, capsys):
     (src / "config.json").write_text(json.dumps({"type": "pi05"}))
     assert main(["lerobot-plugin", str(src), str(tmp_path / "dst"), "--labels", "/data"]) == 0
     config = json.loads((tmp_path / "dst" / "config.json").read_text())
-    assert config["type"] == "arfm_pi05" and config["arfm_labels"] == "/data"
+    assert config["type"] == "arfm_pi05" and config["arfm"]["labels"] == "/data"
     assert "--policy.path=" in capsys.readouterr().out
     args = ["--labels", "/data", "--lam", "auto", "--target_ess", "0.7"]
     assert main(["lerobot-plugin", str(src), str(tmp_path / "auto"), *args]) == 0
     config = json.loads((tmp_path / "auto" / "config.json").read_text())
-    assert config["arfm_lam"] == "auto" and config["arfm_target_ess"] == 0.7
+    assert config["arfm"]["solver"]["lam"] == "auto"
+    assert config["arfm"]["solver"]["target_ess"] == 0.7
     capsys.readouterr()
     assert main(["lerobot-plugin", str(src), str(tmp_path / "other")]) == 2  # arfm needs labels
     assert "--labels" in capsys.readouterr().err
+    assert main(["lerobot-plugin", str(src), "--method", "fm"]) == 2  # no DST
+    assert "give SRC and DST" in capsys.readouterr().err
     assert (
         main(["lerobot-plugin", str(tmp_path / "nothing"), str(tmp_path / "x"), "--method", "fm"])
         == 2
     )
     assert "not a LeRobot pretrained folder" in capsys.readouterr().err
+
+
+def test_a_folder_of_the_flat_layout_of_before_is_refused_with_the_fix_and_upgraded(tmp_path):
+    from lerobot.configs import PreTrainedConfig
+
+    from arfm.cli import main
+    from arfm.policies.lerobot import load
+    from arfm.policies.lerobot.plugin import ArfmPI0Config, PluginObjective
+    from arfm.policies.lerobot.plugin.configuration_arfm import flat_layout
+
+    ArfmPI0Config(arfm=PluginObjective(method="fm", tiny=True))._save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert PreTrainedConfig.from_pretrained(tmp_path).arfm == PluginObjective(
+        method="fm", tiny=True
+    )
+    del config["arfm"]
+    old = {"arfm_method": "rwr", "arfm_labels": "/data", "arfm_lam": "auto", "arfm_tiny": True,
+           "arfm_target_ess": 0.7, "arfm_alpha_max": 3.0, "arfm_rwr_beta": 0.5}  # fmt: skip
+    (tmp_path / "config.json").write_text(json.dumps({**config, **old}))
+    train = {"steps": 3, "policy": {"type": "arfm_pi0", **old}}
+    (tmp_path / "train_config.json").write_text(json.dumps(train))
+    problem = flat_layout([f"--policy.path={tmp_path}"])
+    assert f"arfm lerobot-plugin --upgrade {tmp_path}" in problem
+    assert str(tmp_path / "config.json") in problem and "train_config.json" in problem
+    with pytest.raises(ValueError, match="--upgrade"):
+        load(tmp_path)  # arfm's own loader says the same
+
+    assert main(["lerobot-plugin", "--upgrade", str(tmp_path)]) == 0
+    assert flat_layout([f"--policy.path={tmp_path}", f"--config_path={tmp_path}"]) is None
+    section = PreTrainedConfig.from_pretrained(tmp_path).arfm
+    assert (section.method, section.labels, section.tiny, section.rwr.beta) == (
+        "rwr", "/data", True, 0.5,
+    )  # fmt: skip
+    solver = section.solver
+    assert (solver.lam, solver.target_ess, solver.alpha_max) == ("auto", 0.7, 3.0)
+    assert solver.alpha_min == 0.01  # not in the old file: the default
+    rewritten = json.loads((tmp_path / "train_config.json").read_text())
+    assert rewritten["steps"] == 3 and rewritten["policy"]["arfm"]["solver"]["lam"] == "auto"
+    assert not any(k in rewritten["policy"] for k in old)
+    assert main(["lerobot-plugin", "--upgrade", str(tmp_path)]) == 0  # nothing left to do
+    assert main(["lerobot-plugin", "--upgrade", str(tmp_path / "nothing")]) == 2
+
+
+def test_migrate_flat_keeps_what_the_section_already_says():
+    from arfm.policies.lerobot.plugin.configuration_arfm import migrate_flat
+
+    config = {"chunk_size": 8, "arfm_lam": 0.1, "arfm": {"solver": {"lam": 0.2}}}
+    assert migrate_flat(config) == {"chunk_size": 8, "arfm": {"solver": {"lam": 0.2}}}
+    assert migrate_flat({"chunk_size": 8}) == {"chunk_size": 8}
+
+
+def test_a_flat_flag_of_before_stops_with_its_new_spelling():
+    from arfm.policies.lerobot.plugin.configuration_arfm import new_spelling, refuse_before
+
+    assert new_spelling("--policy.arfm_lam=auto") == "--policy.arfm.solver.lam=auto"
+    assert new_spelling("--policy.arfm_rwr_beta=2") == "--policy.arfm.rwr.beta=2"
+    assert new_spelling("--policy.arfm.method=rwr") is None
+    assert new_spelling("--policy.chunk_size=8") is None
+    refuse_before(["--policy.arfm.labels=/d", "--steps=3"])  # today's spelling passes
+    with pytest.raises(SystemExit, match=r"--policy.arfm_labels=/d  ->  --policy.arfm.labels=/d"):
+        refuse_before(["--policy.arfm_labels=/d", "--steps=3"])
+    # on import, as lerobot-train imports it after reading its arguments
+    env = dict(os.environ, HF_HUB_OFFLINE="1", PYTHONPATH=os.getcwd())
+    code = "import arfm.policies.lerobot.plugin"
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "--policy.arfm_tiny=true"], capture_output=True, text=True,
+        env=env, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 1 and "--policy.arfm.tiny=true" in proc.stderr, proc.stderr[-2000:]

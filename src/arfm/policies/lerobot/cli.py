@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from arfm import config as cfg_io
@@ -26,7 +26,7 @@ class PluginOptions:
     src: str = ""
     """Pretrained LeRobot folder (config.json, model.safetensors)."""
     dst: str = ""
-    """New folder: SRC's files linked, config.json naming arfm_<type>."""
+    """New folder: SRC's files linked, config.json naming arfm_<type> with the plugin's section arfm (method, labels, solver, rwr, tiny)."""
     method: Literal[PLUGIN_METHODS] = "arfm"
     """The objective lerobot-train trains with."""
     labels: str | None = None
@@ -35,6 +35,8 @@ class PluginOptions:
     """Lambda of Algorithm 1, or auto (calibrated to target_ess over the run)."""
     target_ess: float = SOLVER.target_ess
     """lam auto: the ESS fraction of softmax(alpha R) an average batch gets."""
+    upgrade: str = ""
+    """Instead of converting: rewrite this folder's config.json and train_config.json (one that arfm lerobot-plugin or lerobot-train wrote before 2026-12, with the flat --policy.arfm_<name> fields) into today's nested --policy.arfm section, in place."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,18 +44,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from arfm.policies.lerobot.plugin import convert
+    from arfm.policies.lerobot.plugin import PluginObjective, convert
 
     opts = cfg_io.build(PluginOptions, args)
+    if opts.upgrade:
+        return _upgrade(opts)
+    if not (opts.src and opts.dst):
+        print("arfm lerobot-plugin: error: give SRC and DST (or --upgrade DIR)", file=sys.stderr)
+        return 2
     if opts.method != "fm" and not opts.labels:
         print(f"arfm lerobot-plugin: error: --method {opts.method} needs --labels DATA_ROOT "
               "(labelled with `arfm label --dataset DATA_ROOT`)", file=sys.stderr)  # fmt: skip
         return 2
-    fields = {"arfm_method": opts.method, "arfm_lam": opts.lam, "arfm_target_ess": opts.target_ess}
-    if opts.labels:
-        fields["arfm_labels"] = opts.labels
     try:
-        dst = convert(opts.src, opts.dst, **fields)
+        solver = replace(SOLVER, lam=opts.lam, target_ess=opts.target_ess)
+        section = PluginObjective(method=opts.method, labels=opts.labels, solver=solver)
+        dst = convert(opts.src, opts.dst, section)
     except (FileNotFoundError, FileExistsError, ValueError) as err:
         print(f"arfm lerobot-plugin: error: {err}", file=sys.stderr)
         return 2
@@ -62,4 +68,22 @@ def run(args: argparse.Namespace) -> int:
         "--policy.discover_packages_path=arfm.policies.lerobot.plugin "
         "--dataset.repo_id=REPO --dataset.root=DATA_ROOT ..."
     )
+    return 0
+
+
+def _upgrade(opts: PluginOptions) -> int:
+    from arfm.policies.lerobot.plugin import upgrade
+
+    if opts.src or opts.dst:
+        print("arfm lerobot-plugin: error: --upgrade DIR takes no SRC DST", file=sys.stderr)
+        return 2
+    try:
+        done = upgrade(opts.upgrade)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"arfm lerobot-plugin: error: {err}", file=sys.stderr)
+        return 2
+    for file in done:
+        print(f"rewrote {file} (the flat arfm_* fields now in its arfm section)")
+    if not done:
+        print(f"{opts.upgrade}: already in today's layout, nothing to rewrite")
     return 0

@@ -252,7 +252,11 @@ def load(directory: str | Path, device: str | torch.device = "cpu") -> LeRobotFl
         raise FileNotFoundError(f"{directory} is not a LeRobot pretrained folder (no config.json)")
     policy_type = json.loads((directory / "config.json").read_text()).get("type", "")
     if policy_type.startswith("arfm_"):
-        import arfm.policies.lerobot.plugin  # noqa: F401  (registers the plugin's types)
+        from arfm.policies.lerobot.plugin.configuration_arfm import flat_layout
+
+        problem = flat_layout([f"--policy.path={directory}"])  # the layout of before: the fix
+        if problem:
+            raise ValueError(problem)
     kind = policy_type.removeprefix("arfm_")
     if kind not in KINDS:
         raise ValueError(f"{directory} holds a {policy_type!r} policy, not pi0, pi05 or smolvla")
@@ -262,7 +266,9 @@ def load(directory: str | Path, device: str | torch.device = "cpu") -> LeRobotFl
         record = json.loads(side.read_text())
     policy_cfg = PreTrainedConfig.from_pretrained(directory)
     policy_cfg.device = str(device)
-    if getattr(policy_cfg, "arfm_tiny", False):  # the plugin's tiny builds its own backbone
+    if getattr(
+        getattr(policy_cfg, "arfm", None), "tiny", False
+    ):  # the plugin's tiny builds its own backbone
         from arfm.policies.lerobot.pi0 import local_tokenizer
 
         tokenizer = local_tokenizer()

@@ -10,7 +10,7 @@ dataset's ``arfm_labels.parquet``), and returns the weighted loss. Everything el
 loading, optimiser presets, accelerate, checkpoints — is lerobot-train's::
 
     lerobot-train --policy.discover_packages_path=arfm.policies.lerobot.plugin \\
-        --policy.type=arfm_pi0 --policy.arfm_labels=DATA_ROOT \\
+        --policy.type=arfm_pi0 --policy.arfm.labels=DATA_ROOT \\
         --dataset.repo_id=local/mydata --dataset.root=DATA_ROOT ...
 
 To start from a pretrained checkpoint, ``arfm lerobot-plugin SRC DST`` writes a copy of SRC whose
@@ -18,11 +18,25 @@ To start from a pretrained checkpoint, ``arfm lerobot-plugin SRC DST`` writes a 
 ``--policy.path=DST``.
 """
 
+import sys
+
 from arfm.policies.lerobot.plugin.configuration_arfm import (
     ArfmPI0Config,
     ArfmPI05Config,
     ArfmSmolVLAConfig,
+    PluginObjective,
     convert,
+    refuse_before,
+    upgrade,
 )
 
-__all__ = ["ArfmPI0Config", "ArfmPI05Config", "ArfmSmolVLAConfig", "convert"]
+refuse_before(sys.argv[1:])  # lerobot-train's flags and folders of before stop with the fix
+
+__all__ = [
+    "ArfmPI0Config",
+    "ArfmPI05Config",
+    "ArfmSmolVLAConfig",
+    "PluginObjective",
+    "convert",
+    "upgrade",
+]

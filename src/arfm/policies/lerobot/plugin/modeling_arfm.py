@@ -8,7 +8,7 @@ Noise and time are drawn by the model's own ``sample_noise`` / ``sample_time`` a
 ``forward``. ``forward(batch, reduction="none")`` returns the unweighted per-sample losses (what
 LeRobot's sample-weighting hook expects), so the plugin composes with it too.
 
-With ``--policy.arfm_lam=auto`` the running statistics behind lambda (:mod:`arfm.core.lam_auto`)
+With ``--policy.arfm.solver.lam=auto`` the running statistics behind lambda (:mod:`arfm.core.lam_auto`)
 are buffers of ``model.arfm_lam_state``: lerobot-train saves them in model.safetensors with the
 weights and a resumed run restores them; a stock checkpoint without them starts them afresh.
 """
@@ -41,14 +41,7 @@ class _ArfmForward:
     def __init__(self, config, **kwargs):
         with self._backbone(config):  # the wrapped LeRobot policy's __init__, next in the MRO
             super().__init__(config, **kwargs)
-        from arfm.objectives.rwr import RWRConfig
-        from arfm.train.config import ObjectiveConfig
-
-        self._arfm_objective = ObjectiveConfig(
-            method=config.arfm_method,
-            solver=config.arfm_solver(),
-            rwr=RWRConfig(beta=config.arfm_rwr_beta),
-        ).build()
+        self._arfm_objective = config.arfm.objective().build()
         self._arfm_labels = None
         if objective_state(self._arfm_objective) is not None:
             # Under ``model`` (the prefix pi0's from_pretrained gives every key), on its device.
@@ -56,12 +49,12 @@ class _ArfmForward:
             self.model.arfm_lam_state = self._arfm_objective.state.to(device)
 
     def _backbone(self, config):
-        if not config.arfm_tiny:
+        if not config.arfm.tiny:
             return contextlib.nullcontext()
         from arfm.policies.lerobot.pi0 import TinySizes, tiny_backbone
 
         if self.kind not in ("pi0", "pi05"):
-            raise ValueError("policy.arfm_tiny builds tiny pi0/pi05 models only")
+            raise ValueError("policy.arfm.tiny builds tiny pi0/pi05 models only")
         return tiny_backbone(self.kind, TinySizes())
 
     def _objective(self):
@@ -69,7 +62,7 @@ class _ArfmForward:
         if self._arfm_labels is None and self._arfm_objective.needs_advantages:
             from arfm.data.labels import LabelTable
 
-            self._arfm_labels = LabelTable.load(self.config.arfm_labels)
+            self._arfm_labels = LabelTable.load(self.config.arfm.labels)
         return self._arfm_objective, self._arfm_labels
 
     def per_sample_loss(self, batch: dict) -> torch.Tensor:

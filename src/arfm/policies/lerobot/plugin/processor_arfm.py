@@ -13,7 +13,7 @@ from arfm.policies.lerobot.factory import tokenizer_override
 
 
 def _tiny_tokenizer(config):
-    if not config.arfm_tiny:
+    if not config.arfm.tiny:
         return contextlib.nullcontext()
     from arfm.policies.lerobot.pi0 import local_tokenizer
 
