@@ -68,23 +68,28 @@ def _meets(mean: dict) -> bool:
     )
 
 
+# The columns of the table: a results file's stem suffix and its heading. ``default_before_e``:
+# the default as it was before (e) (``--reward.failed_last_frame_goal true``), measured then.
+COLUMNS = {"paper": "`paper`", "default_before_e": "`default` before (e)", "default": "`default`"}
+
+
 def table() -> str:
     rows = [
-        "| suite | episodes | `paper` | `default` | default meets the targets |",
-        "|---|---|---|---|---|",
+        f"| suite | episodes | {' | '.join(COLUMNS.values())} | default meets the targets |",
+        "|---|---|" + "---|" * len(COLUMNS) + "---|",
     ]
     for suite in SUITES:
         records = {}
-        for preset in PRESETS:
-            path = RESULTS / f"{suite}_{preset}.json"
+        for column in COLUMNS:
+            path = RESULTS / f"{suite}_{column}.json"
             if path.is_file():
-                records[preset] = json.loads(path.read_text())
+                records[column] = json.loads(path.read_text())
         if not records:
             continue
         n = next(iter(records.values()))["n_episodes"]
-        cells = [_cells(records[p]["ranking"]["mean"]) if p in records else "–" for p in PRESETS]
+        cells = [_cells(records[c]["ranking"]["mean"]) if c in records else "–" for c in COLUMNS]
         ok = "default" in records and _meets(records["default"]["ranking"]["mean"])
-        rows.append(f"| `{suite}` | {n} | {cells[0]} | {cells[1]} | {'yes' if ok else 'no'} |")
+        rows.append(f"| `{suite}` | {n} | {' | '.join(cells)} | {'yes' if ok else 'no'} |")
     rows.append("")
     rows.append(
         "Cells: mean over the suite's tasks of rho_rank / AUC_success / rho(length | success), "

@@ -207,9 +207,9 @@ def test_a_failure_that_stalls_early_pays_for_the_sub_goals_it_never_reached(fai
     demonstrations), not against the episode's own key frames: the stalled arm's pause is its own
     last key frame, but not a sub-goal of the task, so it pays w_progress (1 - 1/S_ref) on every
     frame of its stall, where the paper's own-S progress pays nothing; the failure that went
-    through the gripper change pays nothing from there on. (What the promise does not cover:
-    the stall still saves the image-distance and smoothness costs of a moving arm, which can
-    outweigh this single bounded component; the failure cost keeps both below every success.)"""
+    through the gripper change pays nothing from there on. (This one bounded component alone
+    cannot outweigh the image-distance and smoothness costs a stall saves; (e), tested below,
+    does.)"""
     result = label_dataset(failures, quick())
     progress = result.summary["preset"]["progress"]
     assert progress["group_kind"] == "task"
@@ -232,6 +232,43 @@ def test_a_failure_that_stalls_early_pays_for_the_sub_goals_it_never_reached(fai
     # Both failures still rank below every success (the failure cost's bound).
     adv = _mean_advantage(result.table)
     assert max(adv[2], adv[3]) < min(adv[e] for e in (0, 1, 4))
+
+
+def test_a_failed_episodes_last_segment_earns_no_similarity_credit(failures):
+    """(e): the last frame of a failed episode is where the step limit hit, not a sub-goal; the
+    frames of its last segment pay the full cost -1 on every similarity term. The stalled arm
+    sat on that frame for most of its episode at almost no cost, so (e) charges it more than
+    the failure that kept moving toward its sub-goals (whose last segment, from its gripper
+    change at frame 30, paid distance costs already): the stall's lead over it shrinks. Here the
+    mover's smoothness costs still keep it below the stall. Successful episodes are untouched."""
+    new = label_dataset(failures, quick()).table.to_pandas()
+    old_cfg = quick(reward=RewardConfig(failed_last_frame_goal=True))
+    old = label_dataset(failures, old_cfg).table.to_pandas()
+    last = new.groupby("episode_index")["segment"].transform("max") == new["segment"]
+    failed = new["episode_index"].isin([2, 3])
+    for c in presets.SIMILARITY:
+        np.testing.assert_array_equal(new.loc[last & failed, c], -1.0)
+        np.testing.assert_array_equal(new.loc[~(last & failed), c], old.loc[~(last & failed), c])
+        assert (old.loc[last & failed, c] > -1.0).any()  # credit there before (e)
+    assert (new["reward"] <= 0).all()
+    adv_new, adv_old = (t.groupby("episode_index")["advantage"].mean() for t in (new, old))
+    lead_new, lead_old = adv_new[2] - adv_new[3], adv_old[2] - adv_old[3]
+    assert lead_old > 0 and lead_new < lead_old  # the stall's lead over the mover shrinks
+    added = (new["reward"] - old["reward"]).groupby(new["episode_index"]).sum()
+    assert added[2] < added[3] < 0  # (e) charges the stall more than the mover
+    assert max(adv_new[2], adv_new[3]) < min(adv_new[e] for e in (0, 1, 4))
+
+
+def test_unreached_goal_marks_the_last_segment_of_failed_episodes_only():
+    segment = np.array([1, 1, 2, 2, 2, 1, 1, 1, 1, 2, 3, 3])
+    first = np.array([0, 5, 9])
+    success = np.array([False, False, True])
+    expected = []
+    for e, start in enumerate(first):
+        stop = first[e + 1] if e + 1 < len(first) else len(segment)
+        seg = segment[start:stop]
+        expected += [bool(not success[e] and s == seg.max()) for s in seg]
+    assert presets.unreached_goal(segment, first, success).tolist() == expected
 
 
 def test_reference_subgoals_is_the_low_median_of_the_successes():

@@ -137,23 +137,35 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
 
 
 def stage_label(cfg: PipelineConfig, data: Path) -> dict:
+    from arfm.config import to_dict
     from arfm.data.labels import SUMMARY_FILE, LabelTable
     from arfm.rewards.config import LabelConfig
     from arfm.rewards.labeller import label_dataset
 
     wanted = LabelConfig(workers=cfg.workers, progress=cfg.progress)
     try:
-        found = LabelTable.load(data).metadata.get("config", {}).get("reward", {}).get("preset")
-        reuse = found == wanted.reward.preset
+        found = LabelTable.load(data).metadata.get("config", {})
+        reuse = label_settings(found) == label_settings(to_dict(wanted))
     except (FileNotFoundError, ValueError):
         reuse = False
     if reuse:
         say("labels: reusing")
-    else:  # none, stale, or of another reward preset (labels written before presets: paper)
+    else:  # none, stale, or labelled with other settings (e.g. an earlier default preset)
         say(f"labelling every frame (reward preset {wanted.reward.preset}: 13 dense components, "
             "return-to-go, R*)")  # fmt: skip
         label_dataset(data, wanted)
     return json.loads((data / SUMMARY_FILE).read_text())
+
+
+# LabelConfig fields that do not change the labels (how the labeller runs and what it draws)
+NOT_LABELS = ("workers", "plots", "plot_episodes", "progress")
+
+
+def label_settings(config: dict) -> dict:
+    """The settings of a LabelConfig dict that decide the labels (the labels' own record of
+    their config, or the one wanted): two label tables with equal settings on one dataset are
+    equal."""
+    return json.loads(json.dumps({k: v for k, v in config.items() if k not in NOT_LABELS}))
 
 
 def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):

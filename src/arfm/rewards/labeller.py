@@ -413,8 +413,8 @@ def _finish_components(
     """The components [N] from the episodes' values, and what the preset measured on the dataset.
 
     The paper preset's values are its components. The default preset divides the smoothness and
-    MSE terms by their dataset means, measures progress against its group's reference number of
-    sub-goals S_ref, and charges each failed episode its group's failure cost on
+    MSE terms by their dataset means, gives a failed episode's last segment no similarity credit,
+    measures progress against its group's reference number of sub-goals S_ref, and charges each failed episode its group's failure cost on
     its last frame, inside the ``success`` column so that ``reward`` stays the weighted sum of
     the table's columns (:mod:`arfm.rewards.presets`).
     """
@@ -425,6 +425,17 @@ def _finish_components(
     components = presets.apply_scales(values, scales, k)
     summary = {"name": "default", "scales": scales, "progress": None, "failure_cost": None}
     won = np.array([bool(e.success) for e in episodes])
+    if not cfg.reward.failed_last_frame_goal:
+        segment = np.concatenate([e.segment for e in episodes])
+        unreached = presets.unreached_goal(segment, first, won)
+        for name in presets.SIMILARITY:
+            if name in components:
+                components[name] = np.where(unreached, -1.0, components[name])
+        summary["no_subgoal"] = {
+            "statistic": "frames of a failed episode's last segment: no sub-goal, similarity terms at -1",
+            "n_frames": int(unreached.sum()),
+            "share": float(unreached.mean()),
+        }
     if "progress" in components:
         components["progress"], summary["progress"] = _progress(
             components["progress"], episodes, first, groups, won

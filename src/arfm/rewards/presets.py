@@ -52,6 +52,17 @@ episode successful or not). docs/rewards.md gives the account for users.
     typical demonstration's count, and an operator's hesitation earns no progress. S_ref per
     group is recorded in ``arfm_labels.json`` (``preset.progress``).
 
+(e) **A failed episode's last frame is no sub-goal.** The similarity components (six image
+    terms, the joint term) measure how close frame t is to its sub-goal, the last frame of its
+    segment. A failed episode's last segment ends where the step limit hit, not at a pose the
+    demonstration reached on its way (the argument of (d) for ``progress``), so the similarity
+    to it says nothing about the task, and an arm that stops for good and sits there until the
+    limit gets full credit on all seven terms for doing nothing. Its frames have no sub-goal,
+    so they earn no similarity credit: each of the seven terms at its floor, the cost -1.
+    Successful episodes, and so every episode of demonstration-only data (LIBERO), are
+    untouched, and so are the failure cost F and the bound of (c) (every reward is still <= 0).
+    ``--reward.failed_last_frame_goal true`` labels as before (e).
+
 The per-frame success time is the first frame with ``next.success`` where the dataset has the
 column, else the last frame of a successful episode.
 """
@@ -99,6 +110,25 @@ def apply_scales(
         else:
             out[name] = v
     return out
+
+
+SIMILARITY = (
+    "img_mse_main", "img_ssim_main", "img_orb_main",
+    "img_mse_wrist", "img_ssim_wrist", "img_orb_wrist", "joint_mse",
+)  # fmt: skip
+"""Components that compare a frame with its sub-goal (e)."""
+
+
+def unreached_goal(segment: np.ndarray, first: np.ndarray, success: np.ndarray) -> np.ndarray:
+    """[N] bool: the frames of a failed episode's last segment, whose sub-goal would be the frame
+    where the step limit hit (e).
+
+    ``segment`` [N] each frame's 1-based segment; ``first`` [E] where each episode starts;
+    ``success`` [E] bool.
+    """
+    lengths = np.diff(np.r_[first, len(segment)])
+    last = np.repeat(np.maximum.reduceat(segment, first), lengths)
+    return (segment == last) & ~np.repeat(success, lengths)
 
 
 def failure_costs(
