@@ -420,6 +420,7 @@ def run_bench(cfg: BenchConfig) -> Path:
         data = root / "data" / suite
         base = pipeline_config(cfg, suite, cfg.seeds[0])
         stages.stage_collect(dataclasses.replace(base, seed=0), data)
+        check_labels_unchanged(base, data, root / "eval" / suite)
         stages.stage_label(base, data)
         for name, method, arm in cfg.units:
             for seed in cfg.seeds:
@@ -435,6 +436,25 @@ def run_bench(cfg: BenchConfig) -> Path:
                     summarise_run(run, summary_path(root, suite, name, seed))
                     stages.evaluate_run(dc, run, paths)
     return write_tables(cfg, time.perf_counter() - started)
+
+
+class StaleLabels(ValueError):
+    """A bench resumed with label settings other than those its finished runs trained on."""
+
+
+def check_labels_unchanged(base: stages.PipelineConfig, data: Path, evaluated: Path) -> None:
+    """Refuse to relabel a suite's dataset under finished evaluations: the runs still to train
+    would learn from other advantages than the finished ones (e.g. after an arfm upgrade that
+    changed the default reward), and the tables would compare them silently."""
+    changed = stages.stale_label_settings(base, data)
+    if changed and evaluated.is_dir() and any(evaluated.rglob("noise*.json")):
+        raise StaleLabels(
+            f"{data} is labelled with other settings than this arfm writes ({', '.join(changed)}), "
+            f"and the finished runs under {evaluated} trained on those labels. To re-run the suite "
+            f"with today's labels, move {evaluated} and {evaluated.parent.parent / 'runs' / evaluated.name} "
+            "away first; to finish it as it began, run the arfm version that started it (e.g. "
+            "from a git worktree of that commit)."
+        )
 
 
 def load_results(cfg: BenchConfig) -> dict:

@@ -136,18 +136,42 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
     runner_config(cfg)
 
 
-def stage_label(cfg: PipelineConfig, data: Path) -> dict:
-    from arfm.config import to_dict
-    from arfm.data.labels import SUMMARY_FILE, LabelTable
+def label_config(cfg: PipelineConfig):
     from arfm.rewards.config import LabelConfig
+
+    return LabelConfig(workers=cfg.workers, progress=cfg.progress)
+
+
+def stale_label_settings(cfg: PipelineConfig, data: Path) -> list[str] | None:
+    """The label-deciding settings in which ``data``'s labels differ from the ones this stage
+    writes (dotted names; [] when they match), or None when it has no valid labels."""
+    from arfm.config import to_dict
+    from arfm.data.labels import LabelTable
+
+    try:
+        found = label_settings(LabelTable.load(data).metadata.get("config", {}))
+    except (FileNotFoundError, ValueError):
+        return None
+    return _differences(found, label_settings(to_dict(label_config(cfg))))
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += _differences(x, y, f"{prefix}{key}.")
+        elif x != y:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def stage_label(cfg: PipelineConfig, data: Path) -> dict:
+    from arfm.data.labels import SUMMARY_FILE
     from arfm.rewards.labeller import label_dataset
 
-    wanted = LabelConfig(workers=cfg.workers, progress=cfg.progress)
-    try:
-        found = LabelTable.load(data).metadata.get("config", {})
-        reuse = label_settings(found) == label_settings(to_dict(wanted))
-    except (FileNotFoundError, ValueError):
-        reuse = False
+    wanted = label_config(cfg)
+    reuse = stale_label_settings(cfg, data) == []
     if reuse:
         say("labels: reusing")
     else:  # none, stale, or labelled with other settings (e.g. an earlier default preset)
