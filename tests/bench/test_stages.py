@@ -37,17 +37,19 @@ def test_lam_auto_reaches_the_training_config_from_demo_and_bench():
     )
 
 
-def test_a_resumed_bench_refuses_to_relabel_under_finished_runs(tmp_path):
-    """Labels are reused only when every label-deciding setting matches; a bench whose finished
-    runs trained on other labels (an earlier default reward) stops with the fix instead of
-    relabelling and mixing old and new advantages in one table."""
+def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path):
+    """Labels are reused only when every label-deciding setting matches. A suite's runs train on
+    the settings its record (eval/SUITE/labels.json, kept with the evaluations) says it began
+    with, so an upgrade that changes the default reward does not mix old and new advantages in
+    one table; a suite evaluated without a record, on labels of other settings, is refused."""
     import dataclasses
+    import json
 
     import numpy as np
     import pytest
 
-    from arfm.bench.protocols import StaleLabels, check_labels_unchanged
-    from arfm.bench.stages import PipelineConfig, label_config, stale_label_settings
+    from arfm.bench.protocols import StaleLabels, record_labels, suite_label_settings
+    from arfm.bench.stages import PipelineConfig, label_config, stage_label, stale_label_settings
     from arfm.rewards.config import RewardConfig
     from arfm.rewards.labeller import label_dataset
     from tests.data.builders import metaworld_episode, write_dataset
@@ -61,11 +63,29 @@ def test_a_resumed_bench_refuses_to_relabel_under_finished_runs(tmp_path):
     old = dataclasses.replace(label_config(base), reward=RewardConfig(failed_last_frame_goal=True))
     label_dataset(data, old)
     assert stale_label_settings(base, data) == ["reward.failed_last_frame_goal"]
-    check_labels_unchanged(base, data, evaluated)  # nothing finished: relabelling is safe
+    assert suite_label_settings(base, data, evaluated) is None  # nothing finished: today's
     (evaluated / "fm" / "seed0").mkdir(parents=True)
     (evaluated / "fm" / "seed0" / "noise0.json").write_text("{}")
     with pytest.raises(StaleLabels, match=r"reward\.failed_last_frame_goal.*move .*eval/goal"):
-        check_labels_unchanged(base, data, evaluated)
-    label_dataset(data, label_config(base))
-    assert stale_label_settings(base, data) == []
-    check_labels_unchanged(base, data, evaluated)  # today's labels: resume as before
+        suite_label_settings(base, data, evaluated)  # finished on labels of unknown settings
+
+    # With a record of the settings the runs began with, the suite keeps them.
+    began = _settings(old)
+    record_labels(base, evaluated, began)
+    record = json.loads((evaluated / "labels.json").read_text())
+    assert record["settings"]["reward"]["failed_last_frame_goal"] is True
+    settings = suite_label_settings(base, data, evaluated)
+    assert settings == began
+    label_dataset(data, label_config(base))  # e.g. a fresh machine labels with today's default
+    stage_label(base, data, settings)  # the suite's own settings win: labelled as it began
+    assert stale_label_settings(base, data, settings) == []
+    assert stale_label_settings(base, data) == ["reward.failed_last_frame_goal"]
+    record_labels(base, evaluated, None)  # a record is written once
+    assert json.loads((evaluated / "labels.json").read_text()) == record
+
+
+def _settings(label_cfg):
+    from arfm.bench.stages import label_settings
+    from arfm.config import to_dict
+
+    return label_settings(to_dict(label_cfg))

@@ -420,8 +420,9 @@ def run_bench(cfg: BenchConfig) -> Path:
         data = root / "data" / suite
         base = pipeline_config(cfg, suite, cfg.seeds[0])
         stages.stage_collect(dataclasses.replace(base, seed=0), data)
-        check_labels_unchanged(base, data, root / "eval" / suite)
-        stages.stage_label(base, data)
+        settings = suite_label_settings(base, data, root / "eval" / suite)
+        stages.stage_label(base, data, settings)
+        record_labels(base, root / "eval" / suite, settings)
         for name, method, arm in cfg.units:
             for seed in cfg.seeds:
                 dc = pipeline_config(cfg, suite, seed)
@@ -439,22 +440,49 @@ def run_bench(cfg: BenchConfig) -> Path:
 
 
 class StaleLabels(ValueError):
-    """A bench resumed with label settings other than those its finished runs trained on."""
+    """A suite evaluated on labels of unknown settings other than today's."""
 
 
-def check_labels_unchanged(base: stages.PipelineConfig, data: Path, evaluated: Path) -> None:
-    """Refuse to relabel a suite's dataset under finished evaluations: the runs still to train
-    would learn from other advantages than the finished ones (e.g. after an arfm upgrade that
-    changed the default reward), and the tables would compare them silently."""
+LABELS_RECORD = "labels.json"
+"""In OUT/eval/SUITE: the label settings the suite's runs train on, written with its labels and
+kept with its evaluations (so in a results/ copy too)."""
+
+
+def suite_label_settings(base: stages.PipelineConfig, data: Path, evaluated: Path) -> dict | None:
+    """The label settings a suite's runs train on: those its record says it began with (a
+    suite keeps them, as a run folder keeps its lambda, so an arfm upgrade that changes the
+    default reward does not mix old and new advantages in one table), else today's (None).
+    A suite evaluated before the record existed, whose dataset here is labelled with other
+    settings than today's, is refused: what its runs trained on is not known for sure."""
+    record = evaluated / LABELS_RECORD
+    if record.is_file():
+        settings = json.loads(record.read_text())["settings"]
+        today = stages.label_settings(cfg_io.to_dict(stages.label_config(base)))
+        changed = stages.differences(settings, today)
+        if changed:
+            stages.say(
+                f"labels: as the suite's runs began ({record}), not today's default "
+                f"(differs in {', '.join(changed)})"
+            )
+        return settings
     changed = stages.stale_label_settings(base, data)
     if changed and evaluated.is_dir() and any(evaluated.rglob("noise*.json")):
         raise StaleLabels(
             f"{data} is labelled with other settings than this arfm writes ({', '.join(changed)}), "
-            f"and the finished runs under {evaluated} trained on those labels. To re-run the suite "
-            f"with today's labels, move {evaluated} and {evaluated.parent.parent / 'runs' / evaluated.name} "
-            "away first; to finish it as it began, run the arfm version that started it (e.g. "
-            "from a git worktree of that commit)."
+            f"and the finished runs under {evaluated} trained on those labels (it has no "
+            f"{LABELS_RECORD} to say so). To re-run the suite with today's labels, move "
+            f"{evaluated} and {evaluated.parent.parent / 'runs' / evaluated.name} away first; to "
+            f"finish it as it began, write {record} with the settings it began with."
         )
+    return None
+
+
+def record_labels(base: stages.PipelineConfig, evaluated: Path, settings: dict | None) -> None:
+    """Write ``evaluated/labels.json`` (the label settings of the suite's runs) if absent."""
+    record = evaluated / LABELS_RECORD
+    if not record.is_file():
+        chosen = stages.label_settings(cfg_io.to_dict(stages.label_config(base, settings)))
+        atomic_write_json(record, {"settings": chosen})
 
 
 def load_results(cfg: BenchConfig) -> dict:

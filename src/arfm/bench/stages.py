@@ -136,13 +136,19 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
     runner_config(cfg)
 
 
-def label_config(cfg: PipelineConfig):
+def label_config(cfg: PipelineConfig, settings: dict | None = None):
+    """The LabelConfig of this stage: today's defaults, or the label-deciding ``settings`` a
+    suite's runs began with (:func:`label_settings`; how the labeller runs is ``cfg``'s)."""
+    from arfm.config import from_dict
     from arfm.rewards.config import LabelConfig
 
-    return LabelConfig(workers=cfg.workers, progress=cfg.progress)
+    base = LabelConfig() if settings is None else from_dict(LabelConfig, settings)
+    return dataclasses.replace(base, workers=cfg.workers, progress=cfg.progress)
 
 
-def stale_label_settings(cfg: PipelineConfig, data: Path) -> list[str] | None:
+def stale_label_settings(
+    cfg: PipelineConfig, data: Path, settings: dict | None = None
+) -> list[str] | None:
     """The label-deciding settings in which ``data``'s labels differ from the ones this stage
     writes (dotted names; [] when they match), or None when it has no valid labels."""
     from arfm.config import to_dict
@@ -152,26 +158,28 @@ def stale_label_settings(cfg: PipelineConfig, data: Path) -> list[str] | None:
         found = label_settings(LabelTable.load(data).metadata.get("config", {}))
     except (FileNotFoundError, ValueError):
         return None
-    return _differences(found, label_settings(to_dict(label_config(cfg))))
+    return differences(found, label_settings(to_dict(label_config(cfg, settings))))
 
 
-def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+def differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """The dotted keys in which two nested dicts differ (a key missing on one side differs)."""
     out = []
     for key in sorted(set(a) | set(b)):
         x, y = a.get(key), b.get(key)
         if isinstance(x, dict) and isinstance(y, dict):
-            out += _differences(x, y, f"{prefix}{key}.")
+            out += differences(x, y, f"{prefix}{key}.")
         elif x != y:
             out.append(f"{prefix}{key}")
     return out
 
 
-def stage_label(cfg: PipelineConfig, data: Path) -> dict:
+def stage_label(cfg: PipelineConfig, data: Path, settings: dict | None = None) -> dict:
+    """Label ``data`` unless its labels have the wanted settings (today's, or ``settings``)."""
     from arfm.data.labels import SUMMARY_FILE
     from arfm.rewards.labeller import label_dataset
 
-    wanted = label_config(cfg)
-    reuse = stale_label_settings(cfg, data) == []
+    wanted = label_config(cfg, settings)
+    reuse = stale_label_settings(cfg, data, settings) == []
     if reuse:
         say("labels: reusing")
     else:  # none, stale, or labelled with other settings (e.g. an earlier default preset)
