@@ -259,6 +259,16 @@ def test_a_failed_episodes_last_segment_earns_no_similarity_credit(failures):
     assert max(adv_new[2], adv_new[3]) < min(adv_new[e] for e in (0, 1, 4))
 
 
+def test_without_a_success_record_no_episode_counts_as_failed(failures):
+    """(e) needs to know an episode failed: with ``--success none`` (no outcome), nothing is
+    floored; the similarity terms are those of the default before (e)."""
+    none = label_dataset(failures, quick(success=None)).table.to_pandas()
+    old_cfg = quick(success=None, reward=RewardConfig(failed_last_frame_goal=True))
+    old = label_dataset(failures, old_cfg).table.to_pandas()
+    for c in presets.SIMILARITY:
+        np.testing.assert_array_equal(none[c], old[c])
+
+
 def test_unreached_goal_marks_the_last_segment_of_failed_episodes_only():
     segment = np.array([1, 1, 2, 2, 2, 1, 1, 1, 1, 2, 3, 3])
     first = np.array([0, 5, 9])

@@ -427,7 +427,8 @@ def _finish_components(
     won = np.array([bool(e.success) for e in episodes])
     if not cfg.reward.failed_last_frame_goal:
         segment = np.concatenate([e.segment for e in episodes])
-        unreached = presets.unreached_goal(segment, first, won)
+        failed = np.array([e.success is False for e in episodes])  # not: unknown outcome
+        unreached = presets.unreached_goal(segment, first, ~failed)
         for name in presets.SIMILARITY:
             if name in components:
                 components[name] = np.where(unreached, -1.0, components[name])
