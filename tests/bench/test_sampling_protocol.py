@@ -50,8 +50,13 @@ def test_the_suite_of_a_one_suite_protocol_can_be_chosen_among_the_presets():
     assert cfg.suites == ("object",)
     with pytest.raises(ValueError, match="preset state-go has the suites goal, object"):
         BenchConfig(protocol="sampling", preset="state-go", out="x", suite="long")
-    with pytest.raises(ValueError, match="an option of --protocol ablation and sampling"):
-        BenchConfig(protocol="perturbation", preset="state-go", out="x", suite="goal")
+    one = BenchConfig(protocol="perturbation", preset="state-go", out="x", suite="object")
+    assert one.suites == ("object",)  # a suite at a time
+    assert BenchConfig(protocol="perturbation", preset="state-go", out="x").suites == (
+        "goal", "object",
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="not an option of --protocol fewshot"):
+        BenchConfig(protocol="fewshot", preset="state-lgo", out="x", suite="long")
 
 
 def test_an_arm_sets_only_how_frames_are_drawn():

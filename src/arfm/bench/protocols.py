@@ -184,7 +184,7 @@ class BenchConfig:
     target_ess: float = 0.8
     """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
     suite: str | None = None
-    """ablation, sampling: the suite to run on, one of the preset's (none: its first)."""
+    """The one suite to run on, one of the preset's: ablation and sampling (none: the preset's first), multitask and perturbation (none: every suite of the preset; a suite at a time lets two processes, or sessions, take the suites in the order wanted)."""
     sequences: tuple[str, ...] = ()
     """continual: stage sequences instead of the preset's, comma-separated, e.g. L30>L15+G15,L10>L5+G5>L2+G2+O2 (suite letters L, G, O and demonstrations per task)."""
 
@@ -203,8 +203,11 @@ class BenchConfig:
         if self.sequences and self.protocol != "continual":
             raise ValueError("--sequences is an option of --protocol continual")
         if self.suite is not None:
-            if self.protocol not in ("ablation", "sampling"):
-                raise ValueError("--suite is an option of --protocol ablation and sampling")
+            if self.protocol in ("fewshot", "continual"):
+                raise ValueError(
+                    "--suite is not an option of --protocol fewshot (its suite is the preset's "
+                    "few-shot suite) or continual (its suites are those of --sequences)"
+                )
             if self.suite not in BENCH_PRESETS[self.preset].suites:
                 raise ValueError(
                     f"--suite {self.suite}: preset {self.preset} has the suites "
@@ -232,8 +235,8 @@ class BenchConfig:
 
     @property
     def suites(self) -> tuple[str, ...]:
-        """The suites of the run: the preset's (ablation, sampling: --suite or its first; few-shot: the preset's
-        few-shot suite; continual: those its sequences use)."""
+        """The suites of the run: --suite, else the preset's (ablation, sampling: its first;
+        few-shot: the preset's few-shot suite; continual: those its sequences use)."""
         p = BENCH_PRESETS[self.preset]
         if self.protocol == "fewshot":
             return (p.fewshot_suite,)
@@ -241,7 +244,7 @@ class BenchConfig:
             return tuple(continual.demands(self.stage_sequences))
         if self.protocol in ("ablation", "sampling"):
             return (self.suite,) if self.suite else p.suites[:1]
-        return p.suites
+        return (self.suite,) if self.suite else p.suites
 
     @property
     def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | sampling.Draw | None]]:
