@@ -257,7 +257,7 @@ def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> None
         resume = True
     except FileNotFoundError:
         pass
-    say(f"training {method} ({cfg.steps} steps{', resuming' if resume else ''})")
+    say(f"training {method} ({cfg.steps} steps{', resuming' if resume else ''}) in {out}")
     Trainer(train_config(cfg, data, method, out), resume=resume, progress=cfg.progress).fit()
 
 
