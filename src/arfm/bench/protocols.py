@@ -460,7 +460,7 @@ def suite_label_settings(base: stages.PipelineConfig, data: Path, evaluated: Pat
     record = evaluated / LABELS_RECORD
     if record.is_file():
         settings = json.loads(record.read_text())["settings"]
-        today = stages.label_settings(cfg_io.to_dict(stages.label_config(base)))
+        today = stages.wanted_label_settings(base)
         changed = stages.differences(settings, today)
         if changed:
             stages.say(
@@ -484,7 +484,7 @@ def record_labels(base: stages.PipelineConfig, evaluated: Path, settings: dict |
     """Write ``evaluated/labels.json`` (the label settings of the suite's runs) if absent."""
     record = evaluated / LABELS_RECORD
     if not record.is_file():
-        chosen = stages.label_settings(cfg_io.to_dict(stages.label_config(base, settings)))
+        chosen = stages.wanted_label_settings(base, settings)
         atomic_write_json(record, {"settings": chosen})
 
 

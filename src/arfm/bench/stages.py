@@ -146,19 +146,26 @@ def label_config(cfg: PipelineConfig, settings: dict | None = None):
     return dataclasses.replace(base, workers=cfg.workers, progress=cfg.progress)
 
 
+def wanted_label_settings(cfg: PipelineConfig, settings: dict | None = None) -> dict:
+    """The label-deciding settings this stage labels with (:func:`label_settings` of
+    :func:`label_config`)."""
+    from arfm.config import to_dict
+
+    return label_settings(to_dict(label_config(cfg, settings)))
+
+
 def stale_label_settings(
     cfg: PipelineConfig, data: Path, settings: dict | None = None
 ) -> list[str] | None:
     """The label-deciding settings in which ``data``'s labels differ from the ones this stage
     writes (dotted names; [] when they match), or None when it has no valid labels."""
-    from arfm.config import to_dict
     from arfm.data.labels import LabelTable
 
     try:
         found = label_settings(LabelTable.load(data).metadata.get("config", {}))
     except (FileNotFoundError, ValueError):
         return None
-    return differences(found, label_settings(to_dict(label_config(cfg, settings))))
+    return differences(found, wanted_label_settings(cfg, settings))
 
 
 def differences(a: dict, b: dict, prefix: str = "") -> list[str]:

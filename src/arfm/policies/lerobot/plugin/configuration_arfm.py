@@ -131,7 +131,8 @@ def flat_layout(argv: list[str]) -> str | None:
     """What in ``argv`` (lerobot-train's arguments) is of the flat layout of before, with its
     fix: flat ``--policy.arfm_<name>`` flags, a ``--policy.path`` / ``--config_path`` whose config
     holds the flat fields (None: nothing)."""
-    lines = [f"  {a}  ->  {new_spelling(a)}" for a in argv if new_spelling(a) is not None]
+    renamed = ((a, new_spelling(a)) for a in argv)
+    lines = [f"  {old}  ->  {new}" for old, new in renamed if new is not None]
     for arg in argv:
         name, _, value = arg.partition("=")
         if name in ("--policy.path", "--config_path") and value:
