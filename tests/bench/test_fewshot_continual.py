@@ -195,7 +195,7 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     out = tmp_path / "c"
     cfg = BenchConfig(
         protocol="continual", preset="ci", seeds=(0,), out=str(out), methods=("fm", "arfm"),
-        progress=False, workers=1,
+        progress=False, workers=1, jobs=2,  # the two chains side by side, one thread each
     )  # fmt: skip
     text = run_bench(cfg).read_text()
     assert "| method | after G2: G | after G1+O1: G | after G1+O1: O | G NBT ↓ | Avg SR ↑ |" in text

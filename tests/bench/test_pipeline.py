@@ -16,6 +16,7 @@ def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path):
     cfg = PipelineConfig(
         out=str(tmp_path / "demo"), suite="tiny", tasks=(), episodes_per_task=3, image_size=32,
         preset="tiny", steps=4, noise=(0.0, 0.2), eval_episodes_per_task=2, progress=False,
+        jobs=2,  # trainings and evaluations two at a time, in processes of their own
     )  # fmt: skip
     report = run_demo(cfg)
     text = report.read_text()

@@ -14,6 +14,7 @@ from arfm.cli import main
         (["--lam", "auto", "--target_ess", "1.5"], "target_ess must be in (0, 1)"),
         (["--noise", "0,2"], "noise must be sigmas in [0, 1]"),
         (["--eval_episodes_per_task", "0"], "eval_episodes_per_task must be >= 1"),
+        (["--jobs", "-1"], "jobs must be >= 0 (0: one per core)"),
     ],
 )
 def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, message):
@@ -32,6 +33,7 @@ def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, messa
         (["--preset", "tiny"], "'tiny' is not one of ci, state-goal4"),
         (["--seeds", ""], "--seeds needs at least one seed"),
         (["--lam", "-1"], "lam must be a finite number > 0"),
+        (["--jobs", "-2"], "--jobs must be >= 0 (0: one per core)"),
     ],
 )
 @pytest.mark.parametrize("mode", [["--dry_run"], []])

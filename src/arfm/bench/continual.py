@@ -275,11 +275,13 @@ def prepare_data(spec: Spec) -> None:
                     merge_datasets(sources, path, progress=spec.base(stage.suites[0], 0).progress)
 
 
-def run(spec: Spec) -> None:
-    """Train and evaluate what is missing, stage after stage."""
-    from arfm.locks import OutputLock
+def run(spec: Spec, jobs: int = 1) -> None:
+    """Train and evaluate what is missing, stage after stage; the (sequence, method, seed)
+    chains ``jobs`` at a time (arfm.bench.parallel; 0: one per core)."""
+    from arfm.bench.parallel import Task, auto_jobs, run_tasks
 
     prepare_data(spec)
+    todo = []
     for seq in spec.sequences:
         stages_ = parse_sequence(seq)
         for method in spec.methods:
@@ -288,22 +290,33 @@ def run(spec: Spec) -> None:
                     {s: eval_path(spec.root, seq, method, seed, i, s) for s in seen(stages_, i)}
                     for i in range(len(stages_))
                 ]
-                if all(p.is_file() for by in paths for p in by.values()):
+                if not all(p.is_file() for by in paths for p in by.values()):
+                    todo.append((f"{seq} {method} seed {seed}", (seq, method, seed, paths)))
+    jobs = jobs or auto_jobs(len(todo))
+    tasks = [Task(key, run_chain, (spec, jobs, *args)) for key, args in todo]
+    progress = spec.base(parse_sequence(spec.sequences[0])[0].suites[0], 0).progress
+    run_tasks(tasks, jobs, progress=progress, desc="stage sequences")
+
+
+def run_chain(spec: Spec, jobs: int, seq: str, method: str, seed: int, paths: list[dict]) -> None:
+    """One method and seed through one stage sequence: each stage fine-tuned from the last and
+    every suite seen so far evaluated after it (a lock keeps two benches from doing it twice)."""
+    from arfm.locks import OutputLock
+
+    stages_ = parse_sequence(seq)
+    with OutputLock(paths[0][stages_[0].suites[0]].parents[1], "arfm bench (continual)"):
+        init = ""
+        for i, stage in enumerate(stages_):
+            run_ = run_dir(spec.root, seq, method, seed, i)
+            cfg = stages.in_job(stage_config(spec, stage, seed, init), jobs)
+            stages.stage_train(cfg, stage_data(spec.root, stage), method, run_)
+            init = str(run_)
+            for suite, path in paths[i].items():
+                if path.is_file():
                     continue
-                with OutputLock(
-                    paths[0][stages_[0].suites[0]].parents[1], "arfm bench (continual)"
-                ):
-                    init = ""
-                    for i, stage in enumerate(stages_):
-                        run_ = run_dir(spec.root, seq, method, seed, i)
-                        cfg = stage_config(spec, stage, seed, init)
-                        stages.stage_train(cfg, stage_data(spec.root, stage), method, run_)
-                        init = str(run_)
-                        for suite, path in paths[i].items():
-                            if path.is_file():
-                                continue
-                            stages.say(f"eval {seq} {method} seed {seed} stage {i + 1} on {suite}")
-                            stages.evaluate_run(eval_config(spec, suite, seed), run_, {NOISE: path})
+                stages.say(f"eval {seq} {method} seed {seed} stage {i + 1} on {suite}")
+                evaluated = stages.in_job(eval_config(spec, suite, seed), jobs)
+                stages.evaluate_run(evaluated, run_, {NOISE: path})
 
 
 # ----------------------------------------------------------------------------- results

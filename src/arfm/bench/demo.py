@@ -11,10 +11,12 @@ import time
 from pathlib import Path
 
 from arfm import config as cfg_io
+from arfm.bench.parallel import Task, auto_jobs, run_tasks
 from arfm.bench.report import grid_table, noise_label, plot_sr_vs_noise, plot_training, pool
 from arfm.bench.stages import (
     PipelineConfig,
     check_pipeline,
+    in_job,
     lam_text,
     read_log,
     stage_collect,
@@ -121,11 +123,21 @@ def _run_demo(cfg: PipelineConfig, root: Path) -> Path:
     data = root / "data"
     stage_collect(cfg, data)
     labels = stage_label(cfg, data)
-    evals = {}
+    jobs = cfg.jobs or auto_jobs(len(cfg.methods))
+    each = in_job(cfg, jobs)
+    # every training before any evaluation: the two lanes stay busy to the end (the last
+    # training's evaluation runs beside an earlier one's instead of alone)
+    trains, evaluations = [], []
     for method in cfg.methods:
         run = root / "runs" / method
-        stage_train(cfg, data, method, run)
-        evals[method] = stage_eval(cfg, method, run, root / "eval")
+        trains.append(Task(f"train {method}", stage_train, (each, data, method, run)))
+        after = (f"train {method}",)
+        task = Task(f"eval {method}", stage_eval, (each, method, run, root / "eval"), after)
+        evaluations.append(task)
+    found = run_tasks(
+        trains + evaluations, jobs, progress=cfg.progress, desc="trainings and evaluations"
+    )
+    evals = {m: found[f"eval {m}"] for m in cfg.methods}
     seconds = time.perf_counter() - started
     atomic_write_json(root / "results.json", {"config": cfg_io.to_dict(cfg), "eval": evals})
     return write_report(cfg, root, evals, labels, seconds)

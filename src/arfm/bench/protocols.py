@@ -19,6 +19,7 @@ interval) and show the spread between seeds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.bench import ablation, continual, fewshot, sampling, stages
+from arfm.bench.parallel import Task, auto_jobs, run_tasks
 from arfm.bench.report import (
     grid_table,
     markdown_table,
@@ -177,6 +179,8 @@ class BenchConfig:
     """Methods to compare, comma-separated (empty: every method; continual: all but fm_oracle, see default_methods; ablation, sampling: the arms of these methods); fm_oracle is the oracle reference, fm on the clean and pauses demonstrations."""
     workers: int = 2
     """Simulation, labelling and evaluation processes."""
+    jobs: int = 0
+    """Trainings (with their evaluations) run at once, each in its own process with cores / jobs threads and workers / jobs evaluation workers (0: one per core; 1: one after the other in this process); a small pi0_mini uses a second thread poorly (arfm.bench.parallel)."""
     progress: bool = True
     """Show progress bars."""
     lam: float | Literal["auto"] | None = None
@@ -197,6 +201,8 @@ class BenchConfig:
             )
         if not self.seeds:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
+        if self.jobs < 0:
+            raise ValueError(f"--jobs must be >= 0 (0: one per core), got {self.jobs}")
         if not self.methods:
             object.__setattr__(self, "methods", default_methods(self.protocol))
         check_methods(self.methods)
@@ -297,7 +303,7 @@ def continual_spec(cfg: BenchConfig) -> continual.Spec:
         sequences=cfg.stage_sequences,
         methods=cfg.methods,
         seeds=cfg.seeds,
-        base=lambda suite, seed: pipeline_config(cfg, suite, seed),
+        base=functools.partial(pipeline_config, cfg),  # picklable: stages run in processes
     )
 
 
@@ -414,8 +420,9 @@ def run_bench(cfg: BenchConfig) -> Path:
     root = Path(cfg.out)
     check_writable(root, "the bench's outputs")
     if cfg.protocol == "continual":
-        continual.run(continual_spec(cfg))
+        continual.run(continual_spec(cfg), cfg.jobs)
         return write_tables(cfg, time.perf_counter() - started)
+    todo = []
     for suite in cfg.suites:
         if suite_evaluated(cfg, suite):
             stages.say(f"{suite}: every evaluation is there, nothing to collect or train")
@@ -431,15 +438,28 @@ def run_bench(cfg: BenchConfig) -> Path:
                 dc = pipeline_config(cfg, suite, seed)
                 if arm is not None:
                     dc = arm.configure(dc)
-                run = run_dir(root, suite, name, seed)
                 paths = {s: eval_path(root, suite, name, seed, s) for s in cfg.noise}
                 if all(p.is_file() for p in paths.values()):
                     continue  # e.g. results/ copied into a fresh --out: no checkpoint needed
-                with OutputLock(paths[cfg.noise[0]].parent, "arfm bench (evaluation)"):
-                    stages.stage_train(dc, data, method, run)
-                    summarise_run(run, summary_path(root, suite, name, seed))
-                    stages.evaluate_run(dc, run, paths)
+                rest = (data, method, run_dir(root, suite, name, seed),
+                        summary_path(root, suite, name, seed), paths)  # fmt: skip
+                todo.append((f"{suite} {name} seed {seed}", dc, rest))
+    jobs = cfg.jobs or auto_jobs(len(todo))
+    tasks = [Task(key, run_unit, (stages.in_job(dc, jobs), *rest)) for key, dc, rest in todo]
+    run_tasks(tasks, jobs, progress=cfg.progress, desc="trainings and evaluations")
     return write_tables(cfg, time.perf_counter() - started)
+
+
+def run_unit(
+    dc: stages.PipelineConfig, data: Path, method: str, run: Path, summary: Path,
+    paths: dict[float, Path],
+) -> None:  # fmt: skip
+    """Train one (suite, arm, seed) and evaluate it at every noise level (the lock keeps two
+    benches sharing an --out from doing it twice)."""
+    with OutputLock(next(iter(paths.values())).parent, "arfm bench (evaluation)"):
+        stages.stage_train(dc, data, method, run)
+        summarise_run(run, summary)
+        stages.evaluate_run(dc, run, paths)
 
 
 class StaleLabels(ValueError):

@@ -66,6 +66,8 @@ class PipelineConfig:
     """Seed of collection, training and evaluation."""
     workers: int = 2
     """Processes for collection, labelling and evaluation."""
+    jobs: int = 0
+    """arfm demo: trainings and evaluations run at once, each in its own process with cores / jobs threads and workers / jobs evaluation workers (0: one per core; 1: one after the other in this process). A small pi0_mini uses a second thread poorly, so two side by side finish sooner (arfm.bench.parallel)."""
     progress: bool = True
     """Show progress bars."""
 
@@ -76,6 +78,16 @@ class PipelineConfig:
         for name in ("episodes_per_task", "steps", "eval_episodes_per_task", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.jobs < 0:
+            raise ValueError(f"jobs must be >= 0 (0: one per core), got {self.jobs}")
+
+
+def in_job(cfg: PipelineConfig, jobs: int) -> PipelineConfig:
+    """The settings of a stage run beside ``jobs - 1`` others (arfm.bench.parallel): no progress
+    bar of its own (the parent shows one), its share of the evaluation workers."""
+    if jobs == 1:
+        return cfg
+    return dataclasses.replace(cfg, progress=False, workers=max(1, cfg.workers // jobs))
 
 
 def lam_text(cfg: PipelineConfig) -> str:

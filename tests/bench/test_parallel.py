@@ -1,0 +1,85 @@
+"""arfm.bench.parallel: stages side by side in spawned processes, in dependency order."""
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from arfm.bench.parallel import Task, check_tasks, run_tasks
+
+
+def _write(path: str, text: str) -> str:
+    Path(path).write_text(text)
+    return text
+
+
+def _read_after(path: str) -> str:
+    return Path(path).read_text()  # fails unless the task it waits for has written it
+
+
+def _meet(mine: str, other: str, timeout_s: float = 60.0) -> int:
+    """Returns only if the task writing ``other`` runs while this one waits: both at once."""
+    Path(mine).write_text("here")
+    deadline = time.monotonic() + timeout_s
+    while not Path(other).exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError("the other task never ran beside this one")
+        time.sleep(0.05)
+    return os.getpid()
+
+
+def _fail(msg: str) -> None:
+    raise ValueError(msg)
+
+
+def _slow_write(path: str) -> str:
+    time.sleep(1.0)
+    return _write(path, "finished")
+
+
+def _threads() -> str:
+    return os.environ.get("OMP_NUM_THREADS", "")
+
+
+def test_two_jobs_run_at_once_in_two_processes_and_dependencies_wait(tmp_path):
+    a, b, c = (str(tmp_path / n) for n in "abc")
+    tasks = [
+        Task("a", _meet, (a, b)),
+        Task("b", _meet, (b, a)),
+        Task("write", _write, (c, "made by write"), after=("a",)),
+        Task("read", _read_after, (c,), after=("write", "b")),
+        Task("threads", _threads),
+    ]
+    out = run_tasks(tasks, jobs=2, progress=False)
+    assert out["a"] != out["b"] and os.getpid() not in (out["a"], out["b"])
+    assert out["read"] == "made by write"
+    assert out["threads"] == str(max(1, len(os.sched_getaffinity(0)) // 2))
+
+
+def test_one_job_runs_in_this_process_in_list_order(tmp_path):
+    c = str(tmp_path / "c")
+    out = run_tasks([Task("w", _write, (c, "x")), Task("r", _read_after, (c,), ("w",))], jobs=1)
+    assert out == {"w": "x", "r": "x"}
+
+
+def test_a_failure_lets_running_stages_finish_starts_nothing_new_and_is_raised(tmp_path):
+    slow, late = tmp_path / "slow", tmp_path / "late"
+    tasks = [
+        Task("slow", _slow_write, (str(slow),)),
+        Task("bad", _fail, ("no such dataset",)),
+        Task("late", _write, (str(late), "x"), after=("bad",)),
+    ]
+    with pytest.raises(ValueError, match="no such dataset"):
+        run_tasks(tasks, jobs=2, progress=False)
+    assert slow.read_text() == "finished"  # was running: finished, its result written
+    assert not late.exists()  # waited for the failed one: never started
+
+
+def test_task_lists_are_checked_before_anything_runs(tmp_path):
+    with pytest.raises(ValueError, match="unique"):
+        check_tasks([Task("a", _threads), Task("a", _threads)])
+    with pytest.raises(ValueError, match="waits for \\['b'\\], which are not listed before it"):
+        run_tasks([Task("a", _threads, after=("b",)), Task("b", _threads)], jobs=2)
+    with pytest.raises(ValueError, match="jobs must be >= 1"):
+        run_tasks([Task("a", _threads)], jobs=0)
