@@ -42,6 +42,12 @@ def _threads() -> str:
     return os.environ.get("OMP_NUM_THREADS", "")
 
 
+def _quiet() -> str:
+    from arfm.bench.stages import QUIET
+
+    return os.environ.get(QUIET, "")
+
+
 def test_two_jobs_run_at_once_in_two_processes_and_dependencies_wait(tmp_path):
     a, b, c = (str(tmp_path / n) for n in "abc")
     tasks = [
@@ -83,3 +89,14 @@ def test_task_lists_are_checked_before_anything_runs(tmp_path):
         run_tasks([Task("a", _threads, after=("b",)), Task("b", _threads)], jobs=2)
     with pytest.raises(ValueError, match="jobs must be >= 1"):
         run_tasks([Task("a", _threads)], jobs=0)
+
+
+def test_under_a_progress_bar_stages_are_quiet_and_the_parent_says_what_finished(capsys):
+    tasks = [Task("train fm", _quiet), Task("bad", _fail, ("no such run",))]
+    with pytest.raises(ValueError):
+        run_tasks(tasks, jobs=2, progress=True)
+    said = capsys.readouterr()
+    assert "[arfm] train fm: done, " in said.out + said.err
+    assert "[arfm] bad: failed (ValueError: no such run), " in said.out + said.err
+    assert run_tasks([Task("q", _quiet)], jobs=2, progress=True) == {"q": "1"}
+    assert run_tasks([Task("q", _quiet)], jobs=2, progress=False) == {"q": ""}  # its own lines

@@ -61,9 +61,13 @@ def check_tasks(tasks: Sequence[Task]) -> None:
         seen.add(t.key)
 
 
-def _child_init(threads: int) -> None:
+def _child_init(threads: int, quiet: bool) -> None:
     # arfm.threads.choose_threads reads it, before PyTorch takes a thread per core
     os.environ["OMP_NUM_THREADS"] = str(threads)
+    if quiet:  # the parent's bar says what runs and what finished
+        from arfm.bench.stages import QUIET
+
+        os.environ[QUIET] = "1"
 
 
 def run_tasks(
@@ -81,13 +85,14 @@ def run_tasks(
     done: dict[str, Any] = {}
     waiting = list(tasks)
     running: dict[cf.Future, Task] = {}
+    begun: dict[str, float] = {}
     error: BaseException | None = None
     ctx = multiprocessing.get_context("spawn")
     bar = tqdm(total=len(tasks), desc=desc, unit="stage", disable=not progress)
     started = time.perf_counter()
     with cf.ProcessPoolExecutor(
         max_workers=jobs, mp_context=ctx, initializer=_child_init,
-        initargs=(threads_per_job(jobs),),
+        initargs=(threads_per_job(jobs), progress),
     ) as pool:  # fmt: skip
         while waiting or running:
             if error is None:
@@ -96,6 +101,7 @@ def run_tasks(
                         break
                     waiting.remove(t)
                     running[pool.submit(t.fn, *t.args)] = t
+                    begun[t.key] = time.perf_counter()
             if not running:
                 break  # an error: nothing new starts
             bar.set_postfix_str(", ".join(t.key for t in running.values()))
@@ -104,8 +110,13 @@ def run_tasks(
                 t = running.pop(fut)
                 try:
                     done[t.key] = fut.result()
+                    outcome = "done"
                 except BaseException as err:  # the first error is raised once the rest finish
                     error = error or err
+                    outcome = f"failed ({type(err).__name__}: {err})"
+                minutes = (time.perf_counter() - begun[t.key]) / 60
+                if progress:
+                    bar.write(f"[arfm] {t.key}: {outcome}, {minutes:.1f} min")
                 bar.update(1)
             bar.refresh()
     bar.close()

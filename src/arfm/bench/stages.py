@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -97,8 +98,14 @@ def lam_text(cfg: PipelineConfig) -> str:
     return f"{cfg.lam:g}"
 
 
+QUIET = "ARFM_QUIET_STAGES"
+"""Set in the processes of arfm.bench.parallel while their parent shows a progress bar, which
+names the running stages and writes a line as each finishes: their own lines would break it."""
+
+
 def say(msg: str) -> None:
-    print(f"[arfm] {msg}", flush=True)
+    if not os.environ.get(QUIET):
+        print(f"[arfm] {msg}", flush=True)
 
 
 def stage_collect(cfg: PipelineConfig, data: Path) -> None:
