@@ -6,9 +6,9 @@ with one thread each at 31.6 steps/s together (``benchmarks/threads.py``). A pip
 several trainings and evaluations (``arfm demo``) therefore finishes sooner when it runs them
 ``jobs`` at a time with ``cores // jobs`` threads each than one after the other with every core.
 
-:func:`run_tasks` takes the stages as :class:`Task` s with the keys of the tasks they wait for, starts
-the first ready ones in list order in a pool of ``jobs`` spawned processes, and returns each
-task's result. Each stage must be resumable and write its results atomically (every pipeline stage
+:func:`run_tasks` takes the stages as :class:`Task` objects, each naming the tasks it waits for,
+starts the first ready ones in list order in a pool of ``jobs`` spawned processes, and returns
+each task's result. Each stage must be resumable and write its results atomically (every pipeline stage
 is): a failure lets the stages already running finish, starts no new one and raises the first
 error, so a re-run does only what is missing. With ``jobs = 1`` the tasks run in this process,
 in list order.
