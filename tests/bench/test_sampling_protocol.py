@@ -1,6 +1,7 @@
 """The sampling protocol: its arms, their training settings, and a tiny run end to end."""
 
 import json
+import re
 
 import pytest
 
@@ -43,6 +44,25 @@ def test_methods_split_the_arms_between_processes():
     assert sorted(fm + rest) == sorted(names(()))  # disjoint methods: every arm once
     ablation = BenchConfig(protocol="ablation", preset="state-go", out="x", methods=("rwr",))
     assert ablation.names == ["rwr"]
+
+
+def test_arms_run_the_named_runs_first_and_unknown_names_are_refused_with_the_list():
+    arms = ("fm-sample-episode-T0.5", "arfm-sample-episode-T1")
+    cfg = BenchConfig(protocol="sampling", preset="state-go", seeds=(0, 1), out="x", arms=arms)
+    assert cfg.names == list(arms)
+    trained = [i["what"] for i in plan(cfg) if i["what"].startswith("train")]
+    assert trained == [f"train goal {a} seed {s}" for a in arms for s in (0, 1)]
+    told = "--arms: fm-sample not among the sampling runs of these --methods: fm, fm-sample-ep"
+    with pytest.raises(ValueError, match=re.escape(told)):
+        BenchConfig(protocol="sampling", preset="state-go", out="x", methods=("fm",),
+                    arms=("fm-sample",))  # fmt: skip
+    with pytest.raises(ValueError, match="rwr-sample-episode-T1 not among"):  # not of --methods
+        BenchConfig(protocol="sampling", preset="state-go", out="x", methods=("fm",),
+                    arms=("rwr-sample-episode-T1",))  # fmt: skip
+    few = BenchConfig(protocol="fewshot", preset="state-lgo", out="x", arms=("rwr-k10",))
+    assert few.names == ["rwr-k10"]
+    with pytest.raises(ValueError, match="not an option of --protocol continual"):
+        BenchConfig(protocol="continual", preset="ci", out="x", arms=("fm",))
 
 
 def test_the_suite_of_a_one_suite_protocol_can_be_chosen_among_the_presets():
@@ -102,6 +122,13 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
     text = run_bench(cfg).read_text()
     for d in sampling.draws():
         assert f"| {d.name} |" in text
+    # a run of some arms writes the whole protocol's tables, the others' cells missing
+    import dataclasses
+
+    one = dataclasses.replace(cfg, out=str(tmp_path / "one"), arms=("fm-sample-episode-T1",))
+    partial = run_bench(one).read_text()
+    assert "| fm-sample-episode-T1 |" in partial and "| arfm-sample-episode-T1 |" in partial
+    assert "Partial run" in partial
     assert (tmp_path / "s" / "sampling.png").stat().st_size > 0
     log = tmp_path / "s" / "runs" / "tiny" / "fm-sample-episode-T1" / "seed0" / "train_log.jsonl"
     rows = [json.loads(line) for line in log.read_text().splitlines()]

@@ -191,6 +191,8 @@ class BenchConfig:
     """The one suite to run on, one of the preset's: ablation and sampling (none: the preset's first), multitask and perturbation (none: every suite of the preset; a suite at a time lets two processes, or sessions, take the suites in the order wanted)."""
     sequences: tuple[str, ...] = ()
     """continual: stage sequences instead of the preset's, comma-separated, e.g. L30>L15+G15,L10>L5+G5>L2+G2+O2 (suite letters L, G, O and demonstrations per task)."""
+    arms: tuple[str, ...] = ()
+    """Only these runs of the protocol, comma-separated, by the names --dry_run lists (e.g. fm-sample-episode-T0.5, arfm-lam0.5, rwr-k10; empty: every run of --methods), to run the ones that matter first or split a protocol between processes; not for continual. Tables list the others as missing."""
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -221,6 +223,18 @@ class BenchConfig:
                 )
         for seq in self.stage_sequences if self.protocol == "continual" else ():
             continual.parse_sequence(seq)
+        if self.arms:
+            if self.protocol == "continual":
+                raise ValueError(
+                    "--arms is not an option of --protocol continual (see --sequences)"
+                )
+            known = [name for name, _, _ in self.all_units]
+            unknown = [a for a in self.arms if a not in known]
+            if unknown:
+                raise ValueError(
+                    f"--arms: {', '.join(unknown)} not among the {self.protocol} runs of these "
+                    f"--methods: {', '.join(known)}"
+                )
 
     @property
     def stage_sequences(self) -> tuple[str, ...]:
@@ -255,7 +269,15 @@ class BenchConfig:
     @property
     def units(self) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | sampling.Draw | None]]:
         """(name of the run folder, method, arm or None): what is trained per seed and suite
-        (an arm sets its own pipeline options: ``arm.configure(base)``)."""
+        (an arm sets its own pipeline options: ``arm.configure(base)``); --arms keeps some."""
+        found = self.all_units
+        return [u for u in found if u[0] in self.arms] if self.arms else found
+
+    @property
+    def all_units(
+        self,
+    ) -> list[tuple[str, str, ablation.Arm | fewshot.Shot | sampling.Draw | None]]:
+        """The units of the protocol and --methods, before --arms."""
         # ablation, sampling: --methods keeps the arms of those methods (two processes can
         # share the arms of one run by disjoint --methods)
         if self.protocol == "ablation":
@@ -763,6 +785,7 @@ def continual_report(cfg: BenchConfig) -> tuple[str, list[str], dict]:
 
 def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
     root = Path(cfg.out)
+    cfg = dataclasses.replace(cfg, arms=())  # the whole protocol's tables, whatever ran now
     if cfg.protocol == "continual":
         text, missing, summary = continual_report(cfg)
     else:
