@@ -157,6 +157,8 @@ class Spec:
     seeds: tuple[int, ...]
     base: object
     """(suite, seed) -> the stages.PipelineConfig of that suite (preset's scale)."""
+    progress: bool = True
+    """Show progress bars (merging, and the bar over the stage sequences)."""
 
 
 def stage_config(spec: Spec, stage: Stage, seed: int, init_from: str) -> stages.PipelineConfig:
@@ -272,13 +274,13 @@ def prepare_data(spec: Spec) -> None:
                         Source(str(suite_data(spec.root, s)), Selection(episodes_per_task=k))
                         for s, k in stage.parts
                     ]
-                    merge_datasets(sources, path, progress=spec.base(stage.suites[0], 0).progress)
+                    merge_datasets(sources, path, progress=spec.progress)
 
 
 def run(spec: Spec, jobs: int = 1) -> None:
     """Train and evaluate what is missing, stage after stage; the (sequence, method, seed)
     chains ``jobs`` at a time (arfm.bench.parallel; 0: one per core)."""
-    from arfm.bench.parallel import Task, auto_jobs, run_tasks
+    from arfm.bench.parallel import Task, job_count, run_tasks
 
     prepare_data(spec)
     todo = []
@@ -292,10 +294,9 @@ def run(spec: Spec, jobs: int = 1) -> None:
                 ]
                 if not all(p.is_file() for by in paths for p in by.values()):
                     todo.append((f"{seq} {method} seed {seed}", (seq, method, seed, paths)))
-    jobs = jobs or auto_jobs(len(todo))
+    jobs = job_count(jobs, len(todo))
     tasks = [Task(key, run_chain, (spec, jobs, *args)) for key, args in todo]
-    progress = spec.base(parse_sequence(spec.sequences[0])[0].suites[0], 0).progress
-    run_tasks(tasks, jobs, progress=progress, desc="stage sequences")
+    run_tasks(tasks, jobs, progress=spec.progress, desc="stage sequences")
 
 
 def run_chain(spec: Spec, jobs: int, seq: str, method: str, seed: int, paths: list[dict]) -> None:

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.bench.parallel import Task, auto_jobs, run_tasks
+from arfm.bench.parallel import Task, job_count, run_tasks
 from arfm.bench.report import grid_table, noise_label, plot_sr_vs_noise, plot_training, pool
 from arfm.bench.stages import (
     PipelineConfig,
@@ -123,7 +123,7 @@ def _run_demo(cfg: PipelineConfig, root: Path) -> Path:
     data = root / "data"
     stage_collect(cfg, data)
     labels = stage_label(cfg, data)
-    jobs = cfg.jobs or auto_jobs(len(cfg.methods))
+    jobs = job_count(cfg.jobs, len(cfg.methods))
     each = in_job(cfg, jobs)
     # every training before any evaluation: the two lanes stay busy to the end (the last
     # training's evaluation runs beside an earlier one's instead of alone)

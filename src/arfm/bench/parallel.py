@@ -36,11 +36,12 @@ class Task:
     after: tuple[str, ...] = field(default=())
 
 
-def auto_jobs(n_tasks: int) -> int:
-    """As many processes as cores, at most one per task that can run at once."""
+def job_count(requested: int, n_tasks: int) -> int:
+    """``requested`` (a --jobs option), or for 0 as many processes as cores, at most one per task
+    that can run at once."""
     from arfm.threads import available_cores
 
-    return max(1, min(available_cores(), n_tasks))
+    return requested or max(1, min(available_cores(), n_tasks))
 
 
 def threads_per_job(jobs: int) -> int:

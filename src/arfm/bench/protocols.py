@@ -28,7 +28,7 @@ from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.bench import ablation, continual, fewshot, sampling, stages
-from arfm.bench.parallel import Task, auto_jobs, run_tasks
+from arfm.bench.parallel import Task, job_count, run_tasks
 from arfm.bench.report import (
     grid_table,
     markdown_table,
@@ -326,6 +326,7 @@ def continual_spec(cfg: BenchConfig) -> continual.Spec:
         methods=cfg.methods,
         seeds=cfg.seeds,
         base=functools.partial(pipeline_config, cfg),  # picklable: stages run in processes
+        progress=cfg.progress,
     )
 
 
@@ -466,7 +467,7 @@ def run_bench(cfg: BenchConfig) -> Path:
                 rest = (data, method, run_dir(root, suite, name, seed),
                         summary_path(root, suite, name, seed), paths)  # fmt: skip
                 todo.append((f"{suite} {name} seed {seed}", dc, rest))
-    jobs = cfg.jobs or auto_jobs(len(todo))
+    jobs = job_count(cfg.jobs, len(todo))
     tasks = [Task(key, run_unit, (stages.in_job(dc, jobs), *rest)) for key, dc, rest in todo]
     run_tasks(tasks, jobs, progress=cfg.progress, desc="trainings and evaluations")
     return write_tables(cfg, time.perf_counter() - started)
