@@ -89,3 +89,32 @@ def _settings(label_cfg):
     from arfm.config import to_dict
 
     return label_settings(to_dict(label_cfg))
+
+
+def test_n_action_steps_reaches_the_evaluation_and_a_reused_evaluation_must_share_it(tmp_path):
+    import json
+
+    import pytest
+
+    from arfm.bench.protocols import BenchConfig, pipeline_config
+    from arfm.bench.stages import evaluate_run, runner_config
+
+    lgo = pipeline_config(BenchConfig("fewshot", "state-lgo", (0,), "out"), "long", 0)
+    assert runner_config(lgo).n_action_steps == lgo.n_action_steps == 5
+    go = pipeline_config(BenchConfig("perturbation", "state-go", (0,), "out"), "goal", 0)
+    assert runner_config(go).n_action_steps is None  # the policy's own (10): the committed runs
+    with pytest.raises(ValueError, match="n_action_steps"):
+        PipelineConfig(n_action_steps=0)
+
+    # an evaluation written at n_action_steps 10 is not reused by a run evaluated at 5 ...
+    cfg = PipelineConfig(suite="tiny", tasks=(), eval_episodes_per_task=2, noise=(0.0,))
+    recorded = {"eval/sr": 0.5, "config": {**vars(runner_config(cfg)), "n_action_steps": 10}}
+    recorded["config"]["tasks"] = None
+    path = tmp_path / "noise0.json"
+    path.write_text(json.dumps(recorded))
+    with pytest.raises(ValueError, match="n_action_steps 10 there, None now"):
+        evaluate_run(cfg, tmp_path / "no-run", {0.0: path})
+    assert json.loads(path.read_text()) == recorded  # and it is left as it was
+    # ... but is, without loading the run, where the settings agree
+    same = PipelineConfig(**{**vars(cfg), "n_action_steps": 10})
+    assert evaluate_run(same, tmp_path / "no-run", {0.0: path}) == {"0": recorded}

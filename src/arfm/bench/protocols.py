@@ -67,6 +67,8 @@ class BenchPreset:
     """ARFM's lambda (1.0: alpha* near 1 for these runs' loss variance; see PipelineConfig.lam)."""
     eval_episodes_per_task: int
     """Evaluation episodes per task and noise level."""
+    n_action_steps: int | None = None
+    """Evaluation: actions executed per predicted chunk (none: the policy's own, 10)."""
     tasks: tuple[str, ...] = ()
     """Restrict every suite to these tasks (empty: all)."""
     suite_tasks: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
@@ -120,17 +122,20 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         lam=10.0,
         eval_episodes_per_task=20,
     ),
-    # The few-shot and continual protocols (and a three-suite perturbation run): long, goal and
-    # object, 35 demonstrations per task, the bench training preset at 4000 steps, where the
-    # learning curve's oracle gap (31 points) is as wide as at 8000, for half the cost.
+    # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
+    # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, where
+    # the learning curve's oracle gap (29 points) is as wide as at 4000 or 8000, for a quarter of
+    # the cost; 10 evaluation episodes per task and seed; n_action_steps 5, which lifted every
+    # run over the preset's 10 on evaluation seed 1 (results/object-oracle/, not the bench's states).
     "state-lgo": BenchPreset(
         suites=("long", "goal", "object"),
         episodes_per_task=35,
         image_size=32,
         train_preset="bench",
-        steps=4000,
+        steps=2000,
         lam=10.0,
-        eval_episodes_per_task=20,
+        eval_episodes_per_task=10,
+        n_action_steps=5,
     ),
     # One whole suite, state mode: about an hour on 2 CPU cores.
     "state-goal": BenchPreset(
@@ -313,6 +318,7 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
         target_ess=cfg.target_ess,
         noise=cfg.noise,
         eval_episodes_per_task=p.eval_episodes_per_task,
+        n_action_steps=p.n_action_steps,
         seed=seed,
         workers=cfg.workers,
         progress=cfg.progress,

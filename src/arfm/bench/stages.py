@@ -53,6 +53,8 @@ class PipelineConfig:
     """Action-noise sigmas of the evaluation."""
     eval_episodes_per_task: int = 20
     """Evaluation episodes per task and noise level (fixed seeded initial states)."""
+    n_action_steps: int | None = None
+    """Evaluation: actions executed per predicted chunk before the policy is asked again (none: the policy's own, 10 for pi0_mini's state presets)."""
     sampling: Literal["uniform", "advantage"] = "uniform"
     """How training frames are drawn: uniform (the paper), or by advantage (arfm train --data.sampling)."""
     sampling_unit: Literal["frame", "episode"] = "frame"
@@ -81,6 +83,8 @@ class PipelineConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.jobs < 0:
             raise ValueError(f"jobs must be >= 0 (0: one per core), got {self.jobs}")
+        if self.n_action_steps is not None and self.n_action_steps < 1:
+            raise ValueError(f"n_action_steps must be >= 1 (or unset), got {self.n_action_steps}")
 
 
 def in_job(cfg: PipelineConfig, jobs: int) -> PipelineConfig:
@@ -297,14 +301,38 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     from arfm.eval.runner import Runner
 
     todo = [s for s, p in paths.items() if not p.is_file()]
+    config = runner_config(cfg)
+    for sigma, path in paths.items():
+        if sigma not in todo:
+            check_evaluation(path, config)
     if todo:
         adapter, _ = load_adapter(run, seed=cfg.seed)
-        with Runner(runner_config(cfg)) as runner:
+        with Runner(config) as runner:
             for sigma in todo:
                 say(f"eval {run} at noise {sigma:g}")
                 paths[sigma].parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_json(paths[sigma], runner.run(adapter, noise_std=sigma))
     return {f"{s:g}": json.loads(p.read_text()) for s, p in paths.items()}
+
+
+EVAL_SETTINGS = ("suite", "episodes_per_task", "n_action_steps", "max_steps", "seed")
+"""The settings an existing evaluation JSON must share with the run that would reuse it."""
+
+
+def check_evaluation(path: Path, config) -> None:
+    """Stop before a resumed run reuses an evaluation made with other settings (e.g. another
+    n_action_steps), which would mix two protocols in one table."""
+    recorded = json.loads(path.read_text()).get("config") or {}
+    changed = [
+        f"{k} {recorded[k]!r} there, {getattr(config, k)!r} now"
+        for k in EVAL_SETTINGS
+        if k in recorded and recorded[k] != getattr(config, k)
+    ]
+    if changed:
+        raise ValueError(
+            f"{path} was evaluated with other settings ({'; '.join(changed)}): use a new --out "
+            "for these settings, or move that file away to evaluate again"
+        )
 
 
 def runner_config(cfg: PipelineConfig):
@@ -317,6 +345,7 @@ def runner_config(cfg: PipelineConfig):
         suite=cfg.suite,
         tasks=cfg.tasks or None,
         episodes_per_task=cfg.eval_episodes_per_task,
+        n_action_steps=cfg.n_action_steps,
         n_envs=min(40, cfg.eval_episodes_per_task * n_tasks),
         workers=cfg.workers,
         seed=0,
