@@ -125,8 +125,10 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
     # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
     # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, where
     # the learning curve's oracle gap (29 points) is as wide as at 4000 or 8000, for a quarter of
-    # the cost; 10 evaluation episodes per task and seed; n_action_steps 5, which lifted every
-    # run over the preset's 10 on evaluation seed 1 (results/object-oracle/, not the bench's states).
+    # the cost; 5 evaluation episodes per task and seed (a long episode that fails runs to its
+    # step limit of up to 500: 80 episodes of `long` took 100 s in one process); n_action_steps
+    # 5, which lifted every run over the preset's 10 on evaluation seed 1 (results/object-oracle/,
+    # not the bench's states).
     "state-lgo": BenchPreset(
         suites=("long", "goal", "object"),
         episodes_per_task=35,
@@ -134,7 +136,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         train_preset="bench",
         steps=2000,
         lam=10.0,
-        eval_episodes_per_task=10,
+        eval_episodes_per_task=5,
         n_action_steps=5,
     ),
     # One whole suite, state mode: about an hour on 2 CPU cores.
