@@ -100,3 +100,50 @@ def test_under_a_progress_bar_stages_are_quiet_and_the_parent_says_what_finished
     assert "[arfm] bad: failed (ValueError: no such run), " in said.out + said.err
     assert run_tasks([Task("q", _quiet)], jobs=2, progress=True) == {"q": "1"}
     assert run_tasks([Task("q", _quiet)], jobs=2, progress=False) == {"q": ""}  # its own lines
+
+
+def _pid_then_sleep(path: str) -> None:
+    Path(path).write_text(str(os.getpid()))
+    time.sleep(120)
+
+
+def test_job_processes_end_when_their_parent_is_killed(tmp_path):
+    """A bench killed by SIGKILL leaves no job running on (it would write into a re-run's
+    folder)."""
+    import signal
+    import subprocess
+    import sys
+
+    pids = [tmp_path / "a", tmp_path / "b"]
+    script = (
+        "import sys; sys.path.insert(0, sys.argv[1]);"
+        "from arfm.bench.parallel import Task, run_tasks;"
+        "from tests.bench.test_parallel import _pid_then_sleep;"
+        "run_tasks([Task(p, _pid_then_sleep, (p,)) for p in sys.argv[2:]], 2, progress=False)"
+    )
+    root = str(Path(__file__).resolve().parents[2])
+    parent = subprocess.Popen([sys.executable, "-c", script, root, *map(str, pids)])
+    try:
+        deadline = time.monotonic() + 60
+        while not all(p.exists() and p.read_text() for p in pids):
+            assert time.monotonic() < deadline and parent.poll() is None, "the jobs never started"
+            time.sleep(0.1)
+        children = [int(p.read_text()) for p in pids]
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 30
+        alive = children
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.2)
+            alive = [c for c in alive if Path(f"/proc/{c}").exists() and _running(c)]
+        assert not alive, f"job processes {alive} outlived their parent"
+    finally:
+        parent.kill()
+
+
+def _running(pid: int) -> bool:
+    """False for a zombie (ended, not yet reaped by its new parent)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (FileNotFoundError, IndexError):
+        return False

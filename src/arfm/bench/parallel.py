@@ -11,7 +11,9 @@ starts the first ready ones in list order in a pool of ``jobs`` spawned processe
 each task's result. Each stage must be resumable and write its results atomically (every pipeline stage
 is): a failure lets the stages already running finish, starts no new one and raises the first
 error, so a re-run does only what is missing. With ``jobs = 1`` the tasks run in this process,
-in list order.
+in list order. A job process ends itself within about a second of its parent's death (a parent
+killed outright, e.g. by SIGTERM or SIGKILL, cannot stop its pool), so no orphaned stage goes on
+writing results into a folder that a re-run, perhaps with other settings, has taken over.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -62,7 +65,15 @@ def check_tasks(tasks: Sequence[Task]) -> None:
         seen.add(t.key)
 
 
-def _child_init(threads: int, quiet: bool) -> None:
+def _exit_with(parent: int, every_s: float = 0.5) -> None:
+    """End this process once ``parent`` is no longer its parent (it died and this was adopted)."""
+    while os.getppid() == parent:
+        time.sleep(every_s)
+    os._exit(1)
+
+
+def _child_init(threads: int, quiet: bool, parent: int) -> None:
+    threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
     # arfm.threads.choose_threads reads it, before PyTorch takes a thread per core
     os.environ["OMP_NUM_THREADS"] = str(threads)
     if quiet:  # the parent's bar says what runs and what finished
@@ -93,7 +104,7 @@ def run_tasks(
     started = time.perf_counter()
     with cf.ProcessPoolExecutor(
         max_workers=jobs, mp_context=ctx, initializer=_child_init,
-        initargs=(threads_per_job(jobs), progress),
+        initargs=(threads_per_job(jobs), progress, os.getpid()),
     ) as pool:  # fmt: skip
         while waiting or running:
             if error is None:
