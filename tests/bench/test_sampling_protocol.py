@@ -75,8 +75,15 @@ def test_the_suite_of_a_one_suite_protocol_can_be_chosen_among_the_presets():
     assert BenchConfig(protocol="perturbation", preset="state-go", out="x").suites == (
         "goal", "object",
     )  # fmt: skip
-    with pytest.raises(ValueError, match="not an option of --protocol fewshot"):
-        BenchConfig(protocol="fewshot", preset="state-lgo", out="x", suite="long")
+    few = BenchConfig(protocol="fewshot", preset="state-lgo", out="x")
+    assert few.suites == ("long",)  # the preset's few-shot suite, unless --suite says another
+    assert BenchConfig(protocol="fewshot", preset="state-lgo", out="x", suite="goal").suites == (
+        "goal",
+    )
+    with pytest.raises(ValueError, match="preset state-lgo has the suites long, goal, object"):
+        BenchConfig(protocol="fewshot", preset="state-lgo", out="x", suite="mt10")
+    with pytest.raises(ValueError, match="not an option of --protocol continual"):
+        BenchConfig(protocol="continual", preset="state-lgo", out="x", suite="goal")
 
 
 def test_an_arm_sets_only_how_frames_are_drawn():

@@ -195,7 +195,7 @@ class BenchConfig:
     target_ess: float = 0.8
     """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
     suite: str | None = None
-    """The one suite to run on, one of the preset's: ablation and sampling (none: the preset's first), multitask and perturbation (none: every suite of the preset; a suite at a time lets two processes, or sessions, take the suites in the order wanted)."""
+    """The one suite to run on, one of the preset's: ablation and sampling (none: the preset's first), fewshot (none: the preset's few-shot suite, long), multitask and perturbation (none: every suite of the preset; a suite at a time lets two processes, or sessions, take the suites in the order wanted)."""
     sequences: tuple[str, ...] = ()
     """continual: stage sequences instead of the preset's, comma-separated, e.g. L30>L15+G15,L10>L5+G5>L2+G2+O2 (suite letters L, G, O and demonstrations per task)."""
     arms: tuple[str, ...] = ()
@@ -218,10 +218,10 @@ class BenchConfig:
         if self.sequences and self.protocol != "continual":
             raise ValueError("--sequences is an option of --protocol continual")
         if self.suite is not None:
-            if self.protocol in ("fewshot", "continual"):
+            if self.protocol == "continual":
                 raise ValueError(
-                    "--suite is not an option of --protocol fewshot (its suite is the preset's "
-                    "few-shot suite) or continual (its suites are those of --sequences)"
+                    "--suite is not an option of --protocol continual (its suites are those of "
+                    "--sequences)"
                 )
             if self.suite not in BENCH_PRESETS[self.preset].suites:
                 raise ValueError(
@@ -266,7 +266,7 @@ class BenchConfig:
         few-shot: the preset's few-shot suite; continual: those its sequences use)."""
         p = BENCH_PRESETS[self.preset]
         if self.protocol == "fewshot":
-            return (p.fewshot_suite,)
+            return (self.suite or p.fewshot_suite,)
         if self.protocol == "continual":
             return tuple(continual.demands(self.stage_sequences))
         if self.protocol in ("ablation", "sampling"):
