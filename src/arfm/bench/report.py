@@ -160,6 +160,7 @@ def plot_sr_vs_noise(
             color=f"C{i}",
             linestyle=method_style(method),
         )
+    ax.set_xticks(sorted({float(x) for by_noise in cells.values() for x in by_noise}))
     ax.set_xlabel(xlabel)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-2, 102)
