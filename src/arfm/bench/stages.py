@@ -300,11 +300,11 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     from arfm.eval.learned import load_adapter
     from arfm.eval.runner import Runner
 
-    todo = [s for s, p in paths.items() if not p.is_file()]
     config = runner_config(cfg)
-    for sigma, path in paths.items():
-        if sigma not in todo:
-            check_evaluation(path, config)
+    found = {s: json.loads(p.read_text()) for s, p in paths.items() if p.is_file()}
+    for sigma, result in found.items():
+        check_evaluation(paths[sigma], result, config)
+    todo = [s for s in paths if s not in found]
     if todo:
         adapter, _ = load_adapter(run, seed=cfg.seed)
         with Runner(config) as runner:
@@ -312,17 +312,18 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
                 say(f"eval {run} at noise {sigma:g}")
                 paths[sigma].parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_json(paths[sigma], runner.run(adapter, noise_std=sigma))
-    return {f"{s:g}": json.loads(p.read_text()) for s, p in paths.items()}
+                found[sigma] = json.loads(paths[sigma].read_text())
+    return {f"{s:g}": found[s] for s in paths}
 
 
 EVAL_SETTINGS = ("suite", "episodes_per_task", "n_action_steps", "max_steps", "seed")
 """The settings an existing evaluation JSON must share with the run that would reuse it."""
 
 
-def check_evaluation(path: Path, config) -> None:
-    """Stop before a resumed run reuses an evaluation made with other settings (e.g. another
-    n_action_steps), which would mix two protocols in one table."""
-    recorded = json.loads(path.read_text()).get("config") or {}
+def check_evaluation(path: Path, result: dict, config) -> None:
+    """Stop before a resumed run reuses an evaluation (``result``, read from ``path``) made with
+    other settings (e.g. another n_action_steps), which would mix two protocols in one table."""
+    recorded = result.get("config") or {}
     changed = [
         f"{k} {recorded[k]!r} there, {getattr(config, k)!r} now"
         for k in EVAL_SETTINGS
