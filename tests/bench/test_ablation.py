@@ -40,12 +40,12 @@ def test_an_arm_sets_only_its_own_solver_setting():
 
 @pytest.mark.slow
 @pytest.mark.sim
-def test_a_small_ablation_runs_and_reports(tmp_path, monkeypatch):
+def test_a_small_ablation_runs_and_reports(tmp_path, monkeypatch, ci_bench_out):
     monkeypatch.setattr(ablation, "LAMBDAS", (5e-4, 5.0))
     monkeypatch.setattr(ablation, "TARGETS", (0.8,))
     monkeypatch.setattr(ablation, "ITERS", (1, 20))
     cfg = BenchConfig(
-        protocol="ablation", preset="ci", seeds=(0,), out=str(tmp_path / "a"), progress=False
+        protocol="ablation", preset="ci", seeds=(0,), out=str(ci_bench_out("a")), progress=False
     )
     text = run_bench(cfg).read_text()
     for arm in ("fm", "rwr", "arfm-lam0.0005", "arfm-lam5", "arfm-auto0.8", "arfm-M1", "arfm-M20"):

@@ -168,9 +168,9 @@ def test_the_fewshot_plan_has_every_method_at_every_k_and_noise():
 
 @pytest.mark.slow
 @pytest.mark.sim
-def test_a_tiny_fewshot_bench_runs_and_reports(tmp_path):
+def test_a_tiny_fewshot_bench_runs_and_reports(tmp_path, ci_bench_out):
     cfg = BenchConfig(
-        protocol="fewshot", preset="ci", seeds=(0,), out=str(tmp_path / "f"),
+        protocol="fewshot", preset="ci", seeds=(0,), out=str(ci_bench_out("f")),
         methods=("fm", "arfm"), progress=False, workers=1,
     )  # fmt: skip
     text = run_bench(cfg).read_text()

@@ -120,10 +120,12 @@ def test_the_table_gives_the_gap_each_arm_closes():
 
 @pytest.mark.slow
 @pytest.mark.sim
-def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeypatch):
+def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(
+    tmp_path, monkeypatch, ci_bench_out
+):
     monkeypatch.setattr(sampling, "TEMPERATURES", (1.0,))
     cfg = BenchConfig(
-        protocol="sampling", preset="ci", seeds=(0,), out=str(tmp_path / "s"),
+        protocol="sampling", preset="ci", seeds=(0,), out=str(ci_bench_out("s")),
         progress=False, workers=1,
     )  # fmt: skip
     text = run_bench(cfg).read_text()
@@ -132,7 +134,7 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
     # a run of some arms writes the whole protocol's tables, the others' cells missing
     import dataclasses
 
-    one = dataclasses.replace(cfg, out=str(tmp_path / "one"), arms=("fm-sample-episode-T1",))
+    one = dataclasses.replace(cfg, out=str(ci_bench_out("one")), arms=("fm-sample-episode-T1",))
     partial = run_bench(one).read_text()
     assert "| fm-sample-episode-T1 |" in partial and "| arfm-sample-episode-T1 |" in partial
     assert "Partial run" in partial

@@ -118,3 +118,27 @@ def test_n_action_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
     # ... but is, without loading the run, where the settings agree
     same = PipelineConfig(**{**vars(cfg), "n_action_steps": 10})
     assert evaluate_run(same, tmp_path / "no-run", {0.0: path}) == {"0": recorded}
+
+
+def test_eval_max_steps_reaches_the_evaluation_and_a_reused_evaluation_must_share_it(tmp_path):
+    import json
+
+    import pytest
+
+    from arfm.bench.protocols import BenchConfig, pipeline_config
+    from arfm.bench.stages import evaluate_run, runner_config
+
+    ci = pipeline_config(BenchConfig("multitask", "ci", (0,), "out"), "tiny", 0)
+    assert runner_config(ci).max_steps == ci.eval_max_steps == 40
+    lgo = pipeline_config(BenchConfig("fewshot", "state-lgo", (0,), "out"), "long", 0)
+    assert runner_config(lgo).max_steps is None  # each task's own limit
+    with pytest.raises(ValueError, match="eval_max_steps"):
+        PipelineConfig(eval_max_steps=0)
+    # an evaluation at the tasks' own limits is not reused by a run with a 40-step limit
+    cfg = PipelineConfig(suite="tiny", tasks=(), eval_episodes_per_task=2, noise=(0.0,))
+    recorded = {"eval/sr": 0.5, "config": {**vars(runner_config(cfg)), "tasks": None}}
+    path = tmp_path / "noise0.json"
+    path.write_text(json.dumps(recorded))
+    short = PipelineConfig(**{**vars(cfg), "eval_max_steps": 40})
+    with pytest.raises(ValueError, match="max_steps None there, 40 now"):
+        evaluate_run(short, tmp_path / "no-run", {0.0: path})

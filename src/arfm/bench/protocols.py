@@ -69,6 +69,8 @@ class BenchPreset:
     """Evaluation episodes per task and noise level."""
     n_action_steps: int | None = None
     """Evaluation: actions executed per predicted chunk (none: the policy's own, 10)."""
+    eval_max_steps: int | None = None
+    """Evaluation: every episode's step limit (none: each task's own)."""
     tasks: tuple[str, ...] = ()
     """Restrict every suite to these tasks (empty: all)."""
     suite_tasks: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
@@ -91,6 +93,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         steps=6,
         lam=1.0,
         eval_episodes_per_task=2,
+        eval_max_steps=40,  # a 6-step policy fails: its episodes would run to the 150-step limit
         fewshot_suite="tiny",
         fewshot_k=(1, 2),
         continual=("G2>G1+O1",),
@@ -321,6 +324,7 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
         noise=cfg.noise,
         eval_episodes_per_task=p.eval_episodes_per_task,
         n_action_steps=p.n_action_steps,
+        eval_max_steps=p.eval_max_steps,
         seed=seed,
         workers=cfg.workers,
         progress=cfg.progress,

@@ -55,6 +55,8 @@ class PipelineConfig:
     """Evaluation episodes per task and noise level (fixed seeded initial states)."""
     n_action_steps: int | None = None
     """Evaluation: actions executed per predicted chunk before the policy is asked again (none: the policy's own, 10 for pi0_mini's state presets)."""
+    eval_max_steps: int | None = None
+    """Evaluation: the step limit of every episode (none: each task's own, three times its clean expert's mean length)."""
     sampling: Literal["uniform", "advantage"] = "uniform"
     """How training frames are drawn: uniform (the paper), or by advantage (arfm train --data.sampling)."""
     sampling_unit: Literal["frame", "episode"] = "frame"
@@ -85,6 +87,8 @@ class PipelineConfig:
             raise ValueError(f"jobs must be >= 0 (0: one per core), got {self.jobs}")
         if self.n_action_steps is not None and self.n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1 (or unset), got {self.n_action_steps}")
+        if self.eval_max_steps is not None and self.eval_max_steps < 1:
+            raise ValueError(f"eval_max_steps must be >= 1 (or unset), got {self.eval_max_steps}")
 
 
 def in_job(cfg: PipelineConfig, jobs: int) -> PipelineConfig:
@@ -347,6 +351,7 @@ def runner_config(cfg: PipelineConfig):
         tasks=cfg.tasks or None,
         episodes_per_task=cfg.eval_episodes_per_task,
         n_action_steps=cfg.n_action_steps,
+        max_steps=cfg.eval_max_steps,
         n_envs=min(40, cfg.eval_episodes_per_task * n_tasks),
         workers=cfg.workers,
         seed=0,
