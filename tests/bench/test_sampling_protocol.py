@@ -120,9 +120,7 @@ def test_the_table_gives_the_gap_each_arm_closes():
 
 @pytest.mark.slow
 @pytest.mark.sim
-def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(
-    tmp_path, monkeypatch, ci_bench_out
-):
+def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeypatch, ci_bench_out):
     monkeypatch.setattr(sampling, "TEMPERATURES", (1.0,))
     cfg = BenchConfig(
         protocol="sampling", preset="ci", seeds=(0,), out=str(ci_bench_out("s")),
