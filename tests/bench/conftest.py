@@ -1,6 +1,5 @@
 """Bench fixtures: the `ci` preset's `tiny` dataset, collected and labelled once per session."""
 
-import dataclasses
 import shutil
 
 import pytest
@@ -8,16 +7,11 @@ import pytest
 
 @pytest.fixture(scope="session")
 def _ci_tiny_data(tmp_path_factory):
-    from arfm.bench import stages
-    from arfm.bench.protocols import BenchConfig, pipeline_config
+    from arfm.bench.protocols import BenchConfig, prepare_suite
 
     root = tmp_path_factory.mktemp("ci-bench")
     cfg = BenchConfig(protocol="multitask", preset="ci", seeds=(0,), out=str(root), progress=False)
-    base = pipeline_config(cfg, "tiny", 0)
-    data = root / "data" / "tiny"
-    stages.stage_collect(dataclasses.replace(base, seed=0), data)
-    stages.stage_label(base, data)
-    return data
+    return prepare_suite(cfg, "tiny")
 
 
 @pytest.fixture

@@ -462,12 +462,7 @@ def run_bench(cfg: BenchConfig) -> Path:
         if suite_evaluated(cfg, suite):
             stages.say(f"{suite}: every evaluation is there, nothing to collect or train")
             continue
-        data = root / "data" / suite
-        base = pipeline_config(cfg, suite, cfg.seeds[0])
-        stages.stage_collect(dataclasses.replace(base, seed=0), data)
-        settings = suite_label_settings(base, data, root / "eval" / suite)
-        stages.stage_label(base, data, settings)
-        record_labels(base, root / "eval" / suite, settings)
+        data = prepare_suite(cfg, suite)
         for name, method, arm in cfg.units:
             for seed in cfg.seeds:
                 dc = pipeline_config(cfg, suite, seed)
@@ -483,6 +478,20 @@ def run_bench(cfg: BenchConfig) -> Path:
     tasks = [Task(key, run_unit, (stages.in_job(dc, jobs), *rest)) for key, dc, rest in todo]
     run_tasks(tasks, jobs, progress=cfg.progress, desc="trainings and evaluations")
     return write_tables(cfg, time.perf_counter() - started)
+
+
+def prepare_suite(cfg: BenchConfig, suite: str) -> Path:
+    """Collect (collection seed 0, whatever the training seeds) and label one suite's dataset
+    under --out, unless it is there with the wanted labels, and record the label settings its
+    runs train on. Returns the dataset's folder."""
+    root = Path(cfg.out)
+    data = root / "data" / suite
+    base = pipeline_config(cfg, suite, cfg.seeds[0])
+    stages.stage_collect(dataclasses.replace(base, seed=0), data)
+    settings = suite_label_settings(base, data, root / "eval" / suite)
+    stages.stage_label(base, data, settings)
+    record_labels(base, root / "eval" / suite, settings)
+    return data
 
 
 def run_unit(

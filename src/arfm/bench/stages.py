@@ -85,10 +85,10 @@ class PipelineConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.jobs < 0:
             raise ValueError(f"jobs must be >= 0 (0: one per core), got {self.jobs}")
-        if self.n_action_steps is not None and self.n_action_steps < 1:
-            raise ValueError(f"n_action_steps must be >= 1 (or unset), got {self.n_action_steps}")
-        if self.eval_max_steps is not None and self.eval_max_steps < 1:
-            raise ValueError(f"eval_max_steps must be >= 1 (or unset), got {self.eval_max_steps}")
+        for name in ("n_action_steps", "eval_max_steps"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1 (or unset), got {value}")
 
 
 def in_job(cfg: PipelineConfig, jobs: int) -> PipelineConfig:
