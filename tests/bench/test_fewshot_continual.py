@@ -212,6 +212,13 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
          *open_dataset(out / "data" / "object").tasks.values()]
     )  # fmt: skip
     assert len(LabelTable.load(merged)) == open_dataset(merged).total_frames
+    # Each suite keeps the label settings its stages began with, as in every protocol.
+    from arfm.bench.stages import label_settings
+
+    for suite in ("goal", "object"):
+        kept = json.loads((out / "eval" / suite / "labels.json").read_text())["settings"]
+        labels = LabelTable.load(out / "data" / suite).metadata["config"]
+        assert kept == label_settings(labels)
     record = json.loads((merged / "meta" / "arfm_collection.json").read_text())
     assert sorted(t["name"] for t in record["tasks"]) == ["coffee-push-v3", "door-unlock-v3"]
     # Stage 2 started from stage 1's final (EMA) weights.

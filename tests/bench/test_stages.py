@@ -48,8 +48,17 @@ def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path):
     import numpy as np
     import pytest
 
-    from arfm.bench.protocols import StaleLabels, record_labels, suite_label_settings
-    from arfm.bench.stages import PipelineConfig, label_config, stage_label, stale_label_settings
+    from arfm.bench.stages import (
+        PipelineConfig,
+        StaleLabels,
+        label_config,
+        label_suite,
+        record_labels,
+        stage_label,
+        stale_label_settings,
+        suite_label_settings,
+        wanted_label_settings,
+    )
     from arfm.rewards.config import RewardConfig
     from arfm.rewards.labeller import label_dataset
     from tests.data.builders import metaworld_episode, write_dataset
@@ -82,6 +91,19 @@ def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path):
     assert stale_label_settings(base, data) == ["reward.failed_last_frame_goal"]
     record_labels(base, evaluated, None)  # a record is written once
     assert json.loads((evaluated / "labels.json").read_text()) == record
+
+    # label_suite (every protocol's way in) does both: labels as the record says, else today's
+    # and records those.
+    label_dataset(data, label_config(base))
+    label_suite(base, data, evaluated)
+    assert stale_label_settings(base, data, settings) == []
+    assert json.loads((evaluated / "labels.json").read_text()) == record
+    fresh = tmp_path / "eval" / "object"
+    label_suite(base, data, fresh)
+    assert stale_label_settings(base, data) == []
+    assert json.loads((fresh / "labels.json").read_text())["settings"] == wanted_label_settings(
+        base
+    )
 
 
 def _settings(label_cfg):

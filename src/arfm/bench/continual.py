@@ -12,7 +12,8 @@ optimiser and the learning-rate schedule restarted, for the preset's number of s
 stage every suite trained on so far is evaluated at σ = 0.1 (the paper's setting).
 
 Data: one dataset per suite, collected with the preset's demonstrations per task (more where a
-stage asks for more) and labelled once; a stage's k episodes of a task are its first k (nested, the same for every method and
+stage asks for more) and labelled once (the label settings kept in ``eval/SUITE/labels.json``, as
+by every protocol, so a resumed sequence trains on the labels it began with); a stage's k episodes of a task are its first k (nested, the same for every method and
 seed; the collector's profile rotation mixes their qualities), and a stage with several suites
 trains on one dataset merged from them (:mod:`arfm.data.merge`, under ``data/stages/``) that
 carries each suite's own labels: one labelling per suite, shared by every stage that uses it.
@@ -258,7 +259,7 @@ def prepare_data(spec: Spec) -> None:
         data = suite_data(spec.root, suite)
         cfg = collected_config(spec, suite, k)
         stages.stage_collect(replace(cfg, seed=0), data)
-        stages.stage_label(cfg, data)
+        stages.label_suite(cfg, data, spec.root / "eval" / suite)  # kept, as by every protocol
     for seq in spec.sequences:
         for stage in parse_sequence(seq):
             path = stage_data(spec.root, stage)

@@ -488,9 +488,7 @@ def prepare_suite(cfg: BenchConfig, suite: str) -> Path:
     data = root / "data" / suite
     base = pipeline_config(cfg, suite, cfg.seeds[0])
     stages.stage_collect(dataclasses.replace(base, seed=0), data)
-    settings = suite_label_settings(base, data, root / "eval" / suite)
-    stages.stage_label(base, data, settings)
-    record_labels(base, root / "eval" / suite, settings)
+    stages.label_suite(base, data, root / "eval" / suite)
     return data
 
 
@@ -504,52 +502,6 @@ def run_unit(
         stages.stage_train(dc, data, method, run)
         summarise_run(run, summary)
         stages.evaluate_run(dc, run, paths)
-
-
-class StaleLabels(ValueError):
-    """A suite evaluated on labels of unknown settings other than today's."""
-
-
-LABELS_RECORD = "labels.json"
-"""In OUT/eval/SUITE: the label settings the suite's runs train on, written with its labels and
-kept with its evaluations (so in a results/ copy too)."""
-
-
-def suite_label_settings(base: stages.PipelineConfig, data: Path, evaluated: Path) -> dict | None:
-    """The label settings a suite's runs train on: those its record says it began with (a
-    suite keeps them, as a run folder keeps its lambda, so an arfm upgrade that changes the
-    default reward does not mix old and new advantages in one table), else today's (None).
-    A suite evaluated before the record existed, whose dataset here is labelled with other
-    settings than today's, is refused: what its runs trained on is not known for sure."""
-    record = evaluated / LABELS_RECORD
-    if record.is_file():
-        settings = json.loads(record.read_text())["settings"]
-        today = stages.wanted_label_settings(base)
-        changed = stages.differences(settings, today)
-        if changed:
-            stages.say(
-                f"labels: as the suite's runs began ({record}), not today's default "
-                f"(differs in {', '.join(changed)})"
-            )
-        return settings
-    changed = stages.stale_label_settings(base, data)
-    if changed and evaluated.is_dir() and any(evaluated.rglob("noise*.json")):
-        raise StaleLabels(
-            f"{data} is labelled with other settings than this arfm writes ({', '.join(changed)}), "
-            f"and the finished runs under {evaluated} trained on those labels (it has no "
-            f"{LABELS_RECORD} to say so). To re-run the suite with today's labels, move "
-            f"{evaluated} and {evaluated.parent.parent / 'runs' / evaluated.name} away first; to "
-            f"finish it as it began, write {record} with the settings it began with."
-        )
-    return None
-
-
-def record_labels(base: stages.PipelineConfig, evaluated: Path, settings: dict | None) -> None:
-    """Write ``evaluated/labels.json`` (the label settings of the suite's runs) if absent."""
-    record = evaluated / LABELS_RECORD
-    if not record.is_file():
-        chosen = stages.wanted_label_settings(base, settings)
-        atomic_write_json(record, {"settings": chosen})
 
 
 def load_results(cfg: BenchConfig) -> dict:

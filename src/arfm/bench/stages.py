@@ -223,6 +223,61 @@ def stage_label(cfg: PipelineConfig, data: Path, settings: dict | None = None) -
     return json.loads((data / SUMMARY_FILE).read_text())
 
 
+class StaleLabels(ValueError):
+    """A suite evaluated on labels of unknown settings other than today's."""
+
+
+LABELS_RECORD = "labels.json"
+"""In OUT/eval/SUITE: the label settings the suite's runs train on, written with its labels and
+kept with its evaluations (so in a results/ copy too)."""
+
+
+def suite_label_settings(base: PipelineConfig, data: Path, evaluated: Path) -> dict | None:
+    """The label settings a suite's runs train on: those its record says it began with (a
+    suite keeps them, as a run folder keeps its lambda, so an arfm upgrade that changes the
+    default reward does not mix old and new advantages in one table), else today's (None).
+    A suite evaluated before the record existed, whose dataset here is labelled with other
+    settings than today's, is refused: what its runs trained on is not known for sure."""
+    record = evaluated / LABELS_RECORD
+    if record.is_file():
+        settings = json.loads(record.read_text())["settings"]
+        today = wanted_label_settings(base)
+        changed = differences(settings, today)
+        if changed:
+            say(
+                f"labels: as the suite's runs began ({record}), not today's default "
+                f"(differs in {', '.join(changed)})"
+            )
+        return settings
+    changed = stale_label_settings(base, data)
+    if changed and evaluated.is_dir() and any(evaluated.rglob("noise*.json")):
+        raise StaleLabels(
+            f"{data} is labelled with other settings than this arfm writes ({', '.join(changed)}), "
+            f"and the finished runs under {evaluated} trained on those labels (it has no "
+            f"{LABELS_RECORD} to say so). To re-run the suite with today's labels, move "
+            f"{evaluated} and {evaluated.parent.parent / 'runs' / evaluated.name} away first; to "
+            f"finish it as it began, write {record} with the settings it began with."
+        )
+    return None
+
+
+def record_labels(base: PipelineConfig, evaluated: Path, settings: dict | None) -> None:
+    """Write ``evaluated/labels.json`` (the label settings of the suite's runs) if absent."""
+    record = evaluated / LABELS_RECORD
+    if not record.is_file():
+        chosen = wanted_label_settings(base, settings)
+        atomic_write_json(record, {"settings": chosen})
+
+
+def label_suite(base: PipelineConfig, data: Path, evaluated: Path) -> dict:
+    """Label a suite's dataset with the settings its runs train on (:func:`suite_label_settings`)
+    and record them in ``evaluated/labels.json``: every protocol's way to label a suite."""
+    settings = suite_label_settings(base, data, evaluated)
+    summary = stage_label(base, data, settings)
+    record_labels(base, evaluated, settings)
+    return summary
+
+
 # LabelConfig fields that do not change the labels (how the labeller runs and what it draws)
 NOT_LABELS = ("workers", "plots", "plot_episodes", "progress")
 
