@@ -97,6 +97,10 @@ def ablation_table(cfg, results: dict, summaries: dict) -> str:
     )
 
 
+REFERENCES = (("fm", ":"), ("rwr", "--"))
+"""The reference arms and their line styles in every panel."""
+
+
 def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path | None:
     """SR at both noise levels, alpha* and ESS/B against lambda (log axis) or M; fm and rwr as
     horizontal lines. The auto targets are in the table only (they have no lambda to plot at)."""
@@ -112,14 +116,19 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), dpi=120)
     for i, sigma in enumerate(NOISE):
         key = f"{sigma:g}"
-        xs, ys = [], []
+        xs, ys, err = [], [], [[], []]
         for a in points:
             found = list(results.get(a.name, {}).get(key, {}).values())
             if found:
-                xs.append(x_of(a))
-                ys.append(100 * pool(found).sr)
-        axes[0].plot(xs, ys, marker="o", color=f"C{i}", label=f"arfm, σ = {sigma:g}")
-        for ref, style in (("fm", ":"), ("rwr", "--")):
+                cell = pool(found)
+                x = x_of(a)  # the two noise levels side by side, a little apart
+                xs.append(x * 1.15**i if grid == "lambda" else x + 0.2 * i)
+                ys.append(100 * cell.sr)
+                err[0].append(100 * (cell.sr - cell.ci[0]))  # the 95% Wilson interval
+                err[1].append(100 * (cell.ci[1] - cell.sr))
+        axes[0].errorbar(xs, ys, yerr=err, marker="o", color=f"C{i}", capsize=3,
+                         label=f"arfm, σ = {sigma:g}")  # fmt: skip
+        for ref, style in REFERENCES:
             found = list(results.get(ref, {}).get(key, {}).values())
             if found:
                 axes[0].axhline(100 * pool(found).sr, color=f"C{i}", linestyle=style, alpha=0.7,
@@ -134,11 +143,11 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
             if mean is not None:
                 xs.append(x_of(a))
                 ys.append(mean)
-        ax.plot(xs, ys, marker="o")
-        for ref in ("fm", "rwr"):
+        ax.plot(xs, ys, marker="o", label="arfm")
+        for ref, style in REFERENCES:
             mean = mean_diagnostic(summaries, ref, key)
             if mean is not None:
-                ax.axhline(mean, linestyle=":", alpha=0.6, label=ref)
+                ax.axhline(mean, color="0.35", linestyle=style, alpha=0.8, label=ref)
         ax.set_ylabel(label)
         ax.legend(fontsize=6)
     for ax in axes:
@@ -146,7 +155,7 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
         if grid == "lambda":
             ax.set_xscale("log")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success rate (%)")
+    axes[0].set_ylabel("success rate (%), 95% interval")
     axes[0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path)
