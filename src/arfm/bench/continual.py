@@ -13,8 +13,9 @@ stage every suite trained on so far is evaluated at σ = 0.1 (the paper's settin
 
 Data: one dataset per suite, collected with the preset's demonstrations per task (more where a
 stage asks for more) and labelled once (the label settings kept in ``eval/SUITE/labels.json``, as
-by every protocol, so a resumed sequence trains on the labels it began with); a stage's k episodes of a task are its first k (nested, the same for every method and
-seed; the collector's profile rotation mixes their qualities), and a stage with several suites
+by every protocol, so a resumed sequence trains on the labels it began with); a stage's k
+episodes of a task are its first k (nested, the same for every method and seed; the
+collector's profile rotation mixes their qualities), and a stage with several suites
 trains on one dataset merged from them (:mod:`arfm.data.merge`, under ``data/stages/``) that
 carries each suite's own labels: one labelling per suite, shared by every stage that uses it.
 
