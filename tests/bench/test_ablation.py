@@ -51,6 +51,39 @@ def test_a_small_ablation_runs_and_reports(tmp_path, monkeypatch, ci_bench_out):
     for arm in ("fm", "rwr", "arfm-lam0.0005", "arfm-lam5", "arfm-auto0.8", "arfm-M1", "arfm-M20"):
         assert f"| {arm} |" in text
     assert "λ = auto, target ESS 0.8" in text and "M = 1 (λ = 1)" in text
+    assert "| Δ vs fm |" in text
     assert (tmp_path / "a" / "ablation_lambda.png").stat().st_size > 0
     assert (tmp_path / "a" / "ablation_iters.png").stat().st_size > 0
     assert all(item["done"] for item in plan(cfg))
+
+
+def _result(successes: int, n: int = 10) -> dict:
+    """One evaluation JSON's episodes: ``successes`` of ``n`` on one task."""
+    return {"eval/tasks": {"t": {"successes": [1] * successes + [0] * (n - successes)}}}
+
+
+def test_the_difference_to_fm_pairs_seed_k_with_seed_k_over_both_noise_levels():
+    # fm seed 0: 2+4 of 20, seed 1: 6+6 of 20; the arm seed 0: 5+5, seed 1: 6+8, seed 2 (fm has
+    # no seed 2): 10+10, which must not enter
+    results = {
+        "fm": {"0": {0: _result(2), 1: _result(6)}, "0.2": {0: _result(4), 1: _result(6)}},
+        "arm": {
+            "0": {0: _result(5), 1: _result(6), 2: _result(10)},
+            "0.2": {0: _result(5), 1: _result(8), 2: _result(10)},
+        },
+    }
+    mean, per_seed = ablation.paired_difference(results, "arm")
+    assert per_seed == pytest.approx([10 / 20 - 6 / 20, 14 / 20 - 12 / 20])
+    assert mean == pytest.approx((0.2 + 0.1) / 2)
+    assert ablation.difference_text((mean, per_seed)) == "+15.0 (+20.0 / +10.0)"
+    # a seed evaluated at one noise level only is not a pair
+    del results["arm"]["0.2"][1]
+    assert ablation.paired_difference(results, "arm")[1] == pytest.approx([0.2])
+    assert ablation.paired_difference(results, "missing") is None
+    assert ablation.difference_text(None) == "–"
+
+
+def test_differences_print_halves_away_from_zero():
+    assert [ablation.points(d) for d in (1 / 80, -1 / 80, -0.1375, 0.0, -1e-9, 0.2)] == [
+        "+1.3", "-1.3", "-13.8", "+0.0", "+0.0", "+20.0",
+    ]  # fmt: skip

@@ -17,11 +17,12 @@ and ESS/B over the last 10% of training, per arm), ``ablation_lambda.png`` and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from arfm.bench import stages
-from arfm.bench.report import markdown_table, mean_diagnostic, pool
+from arfm.bench.report import markdown_table, mean_diagnostic, pool, pool_seeds
 
 LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
 TARGETS = (0.6, 0.8, 0.9)
@@ -64,6 +65,44 @@ def arm_config(base: stages.PipelineConfig, arm: Arm) -> stages.PipelineConfig:
     )
 
 
+def paired_difference(results: dict, arm: str, ref: str = "fm") -> tuple[float, list] | None:
+    """SR of ``arm`` minus SR of ``ref``, both noise levels pooled, per training seed that both
+    have at every noise level (seed k against seed k: the same data order and initialisation),
+    and the mean of those differences; None where no seed is shared."""
+    labels = [f"{sigma:g}" for sigma in NOISE]
+
+    def seeds(name: str) -> set:
+        by = results.get(name, {})
+        return set.intersection(*(set(by.get(n, {})) for n in labels))
+
+    common = sorted(seeds(arm) & seeds(ref))
+    if not common:
+        return None
+    per_seed = [
+        pool_seeds([[results[arm][n][k] for n in labels]]).sr
+        - pool_seeds([[results[ref][n][k] for n in labels]]).sr
+        for k in common
+    ]
+    return sum(per_seed) / len(per_seed), per_seed
+
+
+def points(d: float) -> str:
+    """A difference of SRs in points, one decimal, halves away from zero (+1.3 and -1.3 for
+    +-1/80, where plain rounding of the binary float gives +1.2 and -1.3 or the like)."""
+    tenths = math.floor(abs(round(1000 * d, 6)) + 0.5)
+    return f"{'-' if d < 0 and tenths else '+'}{tenths / 10:.1f}"
+
+
+def difference_text(diff: tuple[float, list] | None) -> str:
+    if diff is None:
+        return "–"
+    mean, per_seed = diff
+    text = points(mean)
+    if len(per_seed) > 1:
+        text += " (" + " / ".join(points(d) for d in per_seed) + ")"
+    return text
+
+
 def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
     """results: arm -> noise label -> {seed: result}; summaries: arm -> [summary per seed]."""
     rows = []
@@ -72,6 +111,8 @@ def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
         for sigma in NOISE:
             found = list(results.get(arm.name, {}).get(f"{sigma:g}", {}).values())
             cells.append(pool(found).text() if found else "–")
+        diff = None if arm.name == "fm" else paired_difference(results, arm.name)
+        cells.append(difference_text(diff))
         for key in ("train/alpha", "train/ess_frac"):
             mean = mean_diagnostic(summaries, arm.name, key)
             cells.append("–" if mean is None else f"{mean:.3g}")
@@ -88,12 +129,16 @@ def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
 
 
 def ablation_table(cfg, results: dict, summaries: dict) -> str:
-    header = ["arm", "setting", *(f"SR σ = {s:g}" for s in NOISE), "alpha*", "ESS/B"]
+    header = [
+        "arm", "setting", *(f"SR σ = {s:g}" for s in NOISE), "Δ vs fm", "alpha*", "ESS/B",
+    ]  # fmt: skip
     return (
         "## Ablation: λ and the bisection length M (arfm), fm and rwr as references\n\n"
         "SR in percent over all seeds' evaluation episodes with its 95% Wilson interval and ± the "
-        "standard deviation between seeds; alpha* and ESS/B: mean over the last 10% of training "
-        "and over seeds.\n\n" + markdown_table(header, ablation_rows(cfg, results, summaries))
+        "standard deviation between seeds; Δ vs fm: SR minus fm's, both noise levels pooled, "
+        "training seed k against fm's seed k (points; the mean over the seeds both have, each "
+        "seed's in parentheses); alpha* and ESS/B: mean over the last 10% of training and over "
+        "seeds.\n\n" + markdown_table(header, ablation_rows(cfg, results, summaries))
     )
 
 
