@@ -73,6 +73,13 @@ def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path):
     label_dataset(data, old)
     assert stale_label_settings(base, data) == ["reward.failed_last_frame_goal"]
     assert suite_label_settings(base, data, evaluated) is None  # nothing finished: today's
+    # the continual protocol's stages evaluate under eval/continual, and trained on the labels too
+    stages_eval = tmp_path / "eval" / "continual" / "G2_G1+O1" / "fm" / "seed0" / "stage1"
+    stages_eval.mkdir(parents=True)
+    assert suite_label_settings(base, data, evaluated, [stages_eval.parents[3]]) is None
+    (stages_eval / "goal.json").write_text("{}")
+    with pytest.raises(StaleLabels, match=r"under .*eval/continual trained.*move .*runs/continual"):
+        suite_label_settings(base, data, evaluated, [tmp_path / "eval" / "continual"])
     (evaluated / "fm" / "seed0").mkdir(parents=True)
     (evaluated / "fm" / "seed0" / "noise0.json").write_text("{}")
     with pytest.raises(StaleLabels, match=r"reward\.failed_last_frame_goal.*move .*eval/goal"):

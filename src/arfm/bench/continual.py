@@ -260,7 +260,10 @@ def prepare_data(spec: Spec) -> None:
         data = suite_data(spec.root, suite)
         cfg = collected_config(spec, suite, k)
         stages.stage_collect(replace(cfg, seed=0), data)
-        stages.label_suite(cfg, data, spec.root / "eval" / suite)  # kept, as by every protocol
+        # kept in eval/SUITE, as by every protocol; the stages' evaluations are elsewhere
+        stages.label_suite(
+            cfg, data, spec.root / "eval" / suite, [spec.root / "eval" / "continual"]
+        )
     for seq in spec.sequences:
         for stage in parse_sequence(seq):
             path = stage_data(spec.root, stage)

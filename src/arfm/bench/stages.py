@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -232,12 +233,21 @@ LABELS_RECORD = "labels.json"
 kept with its evaluations (so in a results/ copy too)."""
 
 
-def suite_label_settings(base: PipelineConfig, data: Path, evaluated: Path) -> dict | None:
+def has_results(folder: Path) -> bool:
+    """Whether ``folder`` holds a finished run's JSON (an evaluation or a training summary)."""
+    return folder.is_dir() and any(p.name != LABELS_RECORD for p in folder.rglob("*.json"))
+
+
+def suite_label_settings(
+    base: PipelineConfig, data: Path, evaluated: Path, also: Sequence[Path] = ()
+) -> dict | None:
     """The label settings a suite's runs train on: those its record says it began with (a
     suite keeps them, as a run folder keeps its lambda, so an arfm upgrade that changes the
     default reward does not mix old and new advantages in one table), else today's (None).
-    A suite evaluated before the record existed, whose dataset here is labelled with other
-    settings than today's, is refused: what its runs trained on is not known for sure."""
+    A suite evaluated before the record existed (results under ``evaluated`` or under one of
+    ``also``, OUT/eval folders of runs that trained on its labels, e.g. the continual
+    protocol's), whose dataset here is labelled with other settings than today's, is refused:
+    what its runs trained on is not known for sure."""
     record = evaluated / LABELS_RECORD
     if record.is_file():
         settings = json.loads(record.read_text())["settings"]
@@ -250,13 +260,14 @@ def suite_label_settings(base: PipelineConfig, data: Path, evaluated: Path) -> d
             )
         return settings
     changed = stale_label_settings(base, data)
-    if changed and evaluated.is_dir() and any(evaluated.rglob("noise*.json")):
+    found = next((d for d in (evaluated, *also) if has_results(d)), None)
+    if changed and found is not None:
         raise StaleLabels(
             f"{data} is labelled with other settings than this arfm writes ({', '.join(changed)}), "
-            f"and the finished runs under {evaluated} trained on those labels (it has no "
-            f"{LABELS_RECORD} to say so). To re-run the suite with today's labels, move "
-            f"{evaluated} and {evaluated.parent.parent / 'runs' / evaluated.name} away first; to "
-            f"finish it as it began, write {record} with the settings it began with."
+            f"and the finished runs under {found} trained on those labels ({evaluated} has no "
+            f"{LABELS_RECORD} to say so). To re-run them with today's labels, move {found} and "
+            f"{found.parent.parent / 'runs' / found.name} away first; to finish them as they "
+            f"began, write {record} with the settings they began with."
         )
     return None
 
@@ -269,13 +280,14 @@ def record_labels(base: PipelineConfig, evaluated: Path, settings: dict | None) 
         atomic_write_json(record, {"settings": chosen})
 
 
-def label_suite(base: PipelineConfig, data: Path, evaluated: Path) -> dict:
+def label_suite(
+    base: PipelineConfig, data: Path, evaluated: Path, also: Sequence[Path] = ()
+) -> None:
     """Label a suite's dataset with the settings its runs train on (:func:`suite_label_settings`)
     and record them in ``evaluated/labels.json``: every protocol's way to label a suite."""
-    settings = suite_label_settings(base, data, evaluated)
-    summary = stage_label(base, data, settings)
+    settings = suite_label_settings(base, data, evaluated, also)
+    stage_label(base, data, settings)
     record_labels(base, evaluated, settings)
-    return summary
 
 
 # LabelConfig fields that do not change the labels (how the labeller runs and what it draws)
