@@ -24,7 +24,7 @@ from arfm.bench.stages import (
     stage_label,
     stage_train,
 )
-from arfm.io import atomic_write_json, check_writable
+from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHODS
 
@@ -74,7 +74,7 @@ def write_report(
         "`demo_config.json`.\n",
     ]
     path = root / "report.md"
-    path.write_text("\n".join(lines))
+    atomic_write_text(path, "\n".join(lines))
     return path
 
 

@@ -64,7 +64,8 @@ class BenchPreset:
     steps: int
     """Training steps per run."""
     lam: float
-    """ARFM's lambda (1.0: alpha* near 1 for these runs' loss variance; see PipelineConfig.lam)."""
+    """ARFM's lambda (10 for state-go / state-lgo: alpha* near 1 there; 1.0 for the demo-preset
+    presets, alpha* about 0.5; see PipelineConfig.lam)."""
     eval_episodes_per_task: int
     """Evaluation episodes per task and noise level."""
     n_action_steps: int | None = None

@@ -1,4 +1,5 @@
-"""demo: the default of `arfm demo` — state mode, trains in a few minutes on 2 CPU cores.
+"""demo: state mode, trains in a few minutes on 2 CPU cores (the bench presets state-goal4,
+state-goal and state; `arfm demo` uses `bench`).
 
 From scratch, so a larger learning rate than the paper's fine-tuning (3e-4 peak, 100 warm-up
 steps, cosine to 3e-5 over the run); chunks of 20 actions executed 10 at a time (Meta-World runs
