@@ -132,7 +132,9 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
     # the cost; 5 evaluation episodes per task and seed (a long episode that fails runs to its
     # step limit of up to 500: 80 episodes of `long` took 100 s in one process); n_action_steps
     # 5, which lifted every run over the preset's 10 on evaluation seed 1 (results/object-oracle/,
-    # not the bench's states).
+    # not the bench's states). Measured since: at 2000 steps rwr and arfm do not beat fm on goal
+    # (their 8000-step gain is not there yet; README, "Ablation"), so this preset resolves the
+    # oracle gap, not the weighted methods.
     "state-lgo": BenchPreset(
         suites=("long", "goal", "object"),
         episodes_per_task=35,
