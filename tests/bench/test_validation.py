@@ -47,3 +47,25 @@ def test_bench_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, mess
     assert code == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_bench_refuses_evaluations_of_runs_of_another_length(tmp_path):
+    """A unit counts as done when its evaluations exist; after the preset's length changed, its
+    old evaluations must not stand in the tables for runs of the new length."""
+    import json
+
+    import pytest
+
+    from arfm.bench.protocols import BENCH_PRESETS, BenchConfig, check_run_lengths, summary_path
+
+    cfg = BenchConfig(protocol="multitask", preset="ci", seeds=(0, 1), out=str(tmp_path))
+    steps = BENCH_PRESETS["ci"].steps
+    check_run_lengths(cfg)  # nothing evaluated yet
+    for seed, trained in ((0, steps), (1, steps)):
+        path = summary_path(tmp_path, "tiny", "fm", seed)
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"steps": trained}))
+    check_run_lengths(cfg)  # the preset's length
+    summary_path(tmp_path, "tiny", "fm", 1).write_text(json.dumps({"steps": steps + 1}))
+    with pytest.raises(ValueError, match=rf"1 evaluated run.*tiny fm seed 1: {steps + 1}.*move"):
+        check_run_lengths(cfg)

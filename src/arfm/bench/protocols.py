@@ -440,6 +440,7 @@ def check_bench(cfg: BenchConfig) -> None:
     root = Path(cfg.out)
     if cfg.protocol == "continual":
         return continual.check(continual_spec(cfg))
+    check_run_lengths(cfg)
     for suite in cfg.suites:
         for seed in cfg.seeds:
             base = pipeline_config(cfg, suite, seed)
@@ -447,6 +448,33 @@ def check_bench(cfg: BenchConfig) -> None:
             for _, _, arm in cfg.units:
                 if arm is not None:
                     stages.train_config(arm.configure(base), root, arm.method, root)
+
+
+def check_run_lengths(cfg: BenchConfig) -> None:
+    """Stop where an evaluated unit trained another number of steps than the preset's (its
+    train_summary.json says how many): a unit counts as done when its evaluations exist, so
+    after a change of the preset's length its old evaluations would stand in the tables for runs
+    of the new length."""
+    root = Path(cfg.out)
+    steps = BENCH_PRESETS[cfg.preset].steps
+    other = []
+    for suite in cfg.suites:
+        for name in cfg.names:
+            for seed in cfg.seeds:
+                path = summary_path(root, suite, name, seed)
+                if path.is_file():
+                    trained = json.loads(path.read_text()).get("steps")
+                    if trained is not None and trained != steps:
+                        other.append(f"{suite} {name} seed {seed}: {trained}")
+    if other:
+        shown = ", ".join(other[:4]) + (f" and {len(other) - 4} more" if len(other) > 4 else "")
+        raise ValueError(
+            f"{len(other)} evaluated run(s) under {root / 'eval'} trained another number of "
+            f"steps than preset {cfg.preset}'s {steps} ({shown}); their evaluations would stand "
+            f"in the tables for {steps}-step runs. To train them to {steps} steps, move their "
+            "evaluation JSONs and train_summary.json away (keep eval/SUITE/labels.json): the runs "
+            "resume and are evaluated again; or use a new --out."
+        )
 
 
 def run_bench(cfg: BenchConfig) -> Path:
