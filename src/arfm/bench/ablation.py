@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from arfm.bench import stages
-from arfm.bench.report import markdown_table, mean_diagnostic, pool, pool_seeds
+from arfm.bench.report import markdown_table, mean_diagnostic, paired_seeds, pool
 
 LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
 TARGETS = (0.6, 0.8, 0.9)
@@ -70,17 +70,15 @@ def paired_difference(results: dict, arm: str, ref: str = "fm") -> tuple[float, 
     have at every noise level (seed k against seed k: the same data order and initialisation),
     and the mean of those differences; None where no seed is shared."""
     labels = [f"{sigma:g}" for sigma in NOISE]
-
-    def seeds(name: str) -> set:
-        by = results.get(name, {})
-        return set.intersection(*(set(by.get(n, {})) for n in labels))
-
-    common = sorted(seeds(arm) & seeds(ref))
+    common = sorted(
+        set(paired_seeds(results.get(arm, {}), labels))
+        & set(paired_seeds(results.get(ref, {}), labels))
+    )
     if not common:
         return None
     per_seed = [
-        pool_seeds([[results[arm][n][k] for n in labels]]).sr
-        - pool_seeds([[results[ref][n][k] for n in labels]]).sr
+        pool([results[arm][n][k] for n in labels]).sr
+        - pool([results[ref][n][k] for n in labels]).sr
         for k in common
     ]
     return sum(per_seed) / len(per_seed), per_seed

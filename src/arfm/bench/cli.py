@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{sum(i['done'] for i in items)} of {len(items)} done")
             return 0
         report = args.report_only
-        if report and cfg.protocol != "continual":
+        if report:
             protocols.check_run_lengths(cfg)
         path = protocols.write_tables(cfg, None) if report else protocols.run_bench(cfg)
     except (ValueError, FileNotFoundError, RuntimeError) as err:

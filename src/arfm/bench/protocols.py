@@ -35,6 +35,7 @@ from arfm.bench.report import (
     mean_diagnostic,
     method_label,
     noise_label,
+    paired_seeds,
     plot_sr_vs_noise,
     pool,
     pool_seeds,
@@ -454,7 +455,9 @@ def check_run_lengths(cfg: BenchConfig) -> None:
     """Stop where an evaluated unit trained another number of steps than the preset's (its
     train_summary.json says how many): a unit counts as done when its evaluations exist, so
     after a change of the preset's length its old evaluations would stand in the tables for runs
-    of the new length."""
+    of the new length. (Not for continual: its stage evaluations have no summary beside them.)"""
+    if cfg.protocol == "continual":
+        return
     root = Path(cfg.out)
     steps = BENCH_PRESETS[cfg.preset].steps
     other = []
@@ -568,15 +571,6 @@ def missing_results(cfg: BenchConfig) -> list[str]:
                     what = "" if len(gone) == len(cfg.noise) else f" noise {','.join(gone)}"
                     lines.append(f"{suite} {method} seed {seed}{what}")
     return lines
-
-
-def paired_seeds(by_noise: dict, noises: list[str]) -> list:
-    """The seeds evaluated at every one of ``noises`` (a partial run's averages pool those)."""
-    common = None
-    for n in noises:
-        seeds = set(by_noise.get(n, {}))
-        common = seeds if common is None else common & seeds
-    return sorted(common or ())
 
 
 def gap_closed(results: dict, suites: list[str], methods: tuple[str, ...], noises: list[str]):

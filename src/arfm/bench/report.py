@@ -61,6 +61,15 @@ def pool(results: Sequence[Mapping]) -> Cell:
     return Cell(successes, n, tuple(srs))
 
 
+def paired_seeds(by_noise: dict, noises: list[str]) -> list:
+    """The seeds evaluated at every one of ``noises`` (a partial run's averages pool those)."""
+    common = None
+    for n in noises:
+        seeds = set(by_noise.get(n, {}))
+        common = seeds if common is None else common & seeds
+    return sorted(common or ())
+
+
 def pool_seeds(per_seed: Sequence[Sequence[Mapping]]) -> Cell:
     """Pool several results per seed (e.g. noise levels): one SR per seed, episodes pooled."""
     cells = [pool(rs) for rs in per_seed]
