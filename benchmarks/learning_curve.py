@@ -1,7 +1,12 @@
-"""Learning curve of pi0_mini: success rate at sigma = 0 against training steps, for fm and fm_oracle.
+"""Learning curve of pi0_mini: success rate at sigma = 0 against training steps, per method.
 
     .venv/bin/python benchmarks/learning_curve.py --dataset runs/bench12/data/goal --suite goal \
-        --methods fm,fm_oracle --seeds 0,1,2 --steps 500,1000,2000,4000,8000 --out runs/lc
+        --methods fm,fm_oracle,rwr,arfm,fm+adv --seeds 0,1,2 --steps 1000,2000,4000 --out runs/lc
+
+A method is a registry name (fm, fm_oracle, rwr, arfm, reinbot), optionally with ``+adv``: the
+same objective on batches drawn by advantage sampling (``--data.sampling advantage``, episode
+unit, temperature ``--temperature``). ``--lam`` is ARFM's lambda (10: the bench presets'),
+``--n_action_steps`` the actions executed per predicted chunk.
 
 What it is for: choosing the bench's training length and pi0_mini's state-mode settings (issue
 "Advantages that rank demonstration quality ..."), i.e. a length at which ``fm`` has stopped
@@ -44,9 +49,18 @@ def parse_list(text: str, kind=str) -> tuple:
         raise SystemExit(f"learning_curve.py: error: cannot read {text!r}: {err}") from err
 
 
-def train_config(args, method: str, seed: int, steps: int, out: Path):
+def split_method(name: str) -> tuple[str, bool]:
+    """(registry method, whether its batches are drawn by advantage sampling)."""
+    method, plus, rest = name.partition("+")
+    if plus and rest != "adv":
+        raise SystemExit(f"learning_curve.py: error: {name!r}: the only suffix is +adv")
+    return method, bool(plus)
+
+
+def train_config(args, name: str, seed: int, steps: int, out: Path):
     from arfm.train.presets import get_preset
 
+    method, advantage_sampling = split_method(name)
     base = get_preset(args.preset)
     optim = dataclasses.replace(
         base.optim,
@@ -59,14 +73,29 @@ def train_config(args, method: str, seed: int, steps: int, out: Path):
         policy = dataclasses.replace(policy, width=args.width, expert_width=args.width)
     if args.depth:
         policy = dataclasses.replace(policy, depth=args.depth)
+    if args.n_action_steps:
+        policy = dataclasses.replace(policy, n_action_steps=args.n_action_steps)
+    data = dataclasses.replace(
+        base.data, dataset=args.dataset, batch_size=args.batch_size or base.data.batch_size
+    )
+    if advantage_sampling:
+        data = dataclasses.replace(
+            data,
+            sampling="advantage",
+            sampling_unit="episode",
+            sampling_temperature=args.temperature,
+        )
+    objective = dataclasses.replace(base.objective, method=method)
+    if args.lam is not None:
+        objective = dataclasses.replace(
+            objective, solver=dataclasses.replace(objective.solver, lam=args.lam)
+        )
     return dataclasses.replace(
         base,
         policy=policy,
-        data=dataclasses.replace(
-            base.data, dataset=args.dataset, batch_size=args.batch_size or base.data.batch_size
-        ),
+        data=data,
         optim=optim,
-        objective=dataclasses.replace(base.objective, method=method),
+        objective=objective,
         run=dataclasses.replace(
             base.run, steps=steps, seed=seed, out=str(out), save_every=min(args.steps)
         ),
@@ -251,6 +280,9 @@ def main(argv=None) -> int:
     p.add_argument("--batch_size", type=int, default=None, help="batch (preset's)")
     p.add_argument("--width", type=int, default=None, help="pi0_mini width (preset's)")
     p.add_argument("--depth", type=int, default=None, help="pi0_mini depth (preset's)")
+    p.add_argument("--n_action_steps", type=int, default=None, help="actions run per chunk")
+    p.add_argument("--lam", type=float, default=None, help="ARFM's lambda (preset's)")
+    p.add_argument("--temperature", type=float, default=0.5, help="+adv sampling temperature")
     p.add_argument("--eval_episodes", type=int, default=20, help="episodes per task")
     p.add_argument("--eval_seed", type=int, default=1, help="evaluation seed (bench uses 0)")
     p.add_argument("--workers", type=int, default=1, help="evaluation processes")

@@ -33,3 +33,22 @@ def test_env_reports_versions(capsys):
     assert main(["env"]) == 0
     out = capsys.readouterr().out
     assert "torch" in out and "lerobot" in out
+
+
+def test_help_builds_only_the_chosen_command():
+    """`arfm label --help` (and collect, eval, libero) answer without importing torch, LeRobot
+    or MuJoCo: only the chosen command's parser is built."""
+    code = (
+        "import sys\n"
+        "from arfm.cli import main\n"
+        "for command in ('label', 'collect', 'eval', 'libero'):\n"
+        "    try:\n"
+        "        main([command, '--help'])\n"
+        "    except SystemExit as done:\n"
+        "        assert done.code == 0\n"
+        "print(sorted(m for m in ('torch', 'lerobot', 'mujoco', 'metaworld') if m in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().splitlines()[-1] == "[]"
+    assert "usage: arfm label" in result.stdout and "usage: arfm libero" in result.stdout

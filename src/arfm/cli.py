@@ -91,7 +91,34 @@ _SUBCOMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Ru
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Subcommands that run the embedded Meta-World benchmark, whose simulator is the bench extra.
+SIMULATOR_COMMANDS = ("demo", "bench", "collect", "eval")
+SIMULATOR_PACKAGES = ("metaworld", "mujoco")
+
+
+def missing_simulator(args: argparse.Namespace) -> list[str]:
+    """The bench extra's packages that ``args``'s command needs and this environment lacks
+    (found without importing them: MuJoCo must load after arfm.envs chose its GL backend)."""
+    import importlib.util
+
+    if args.command not in SIMULATOR_COMMANDS:
+        return []
+    if args.command == "bench" and (args.dry_run or args.report_only):
+        return []  # lists runs or tabulates finished ones: no episode is simulated
+    return [name for name in SIMULATOR_PACKAGES if importlib.util.find_spec(name) is None]
+
+
+def _chosen_command(argv: list[str] | None) -> str | None:
+    """The subcommand named on the command line (its first word that is not an option)."""
+    words = sys.argv[1:] if argv is None else argv
+    return next((w for w in words if not w.startswith("-")), None)
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``arfm`` parser. Only the chosen command's options are built (importing its module and
+    what that needs); the others are listed with their help line, so ``arfm CMD --help`` and a
+    command's start pay for one command, not for torch, LeRobot and MuJoCo behind every other."""
+    chosen = _chosen_command(argv)
     parser = argparse.ArgumentParser(
         prog="arfm",
         description=(
@@ -103,17 +130,26 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (help_text, add_arguments, run) in _SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        add_arguments(p)
-        p.set_defaults(_run=run)
+        if name == chosen:
+            add_arguments(p)
+            p.set_defaults(_run=run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 0
+    missing = missing_simulator(args)
+    if missing:
+        print(
+            f"arfm {args.command}: error: this command runs the embedded Meta-World benchmark, "
+            f"whose simulator is not installed ({', '.join(missing)}): pip install 'arfm[bench]'",
+            file=sys.stderr,
+        )
+        return 2
     return args._run(args)
 
 

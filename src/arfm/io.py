@@ -1,21 +1,64 @@
 """Atomic file writes: a file is written under a temporary name beside its target and renamed
 into place, so a reader never sees a half-written file and an interrupted writer leaves the
 previous version intact (checkpoints, labels, results, configs). And the check, before the work,
-that a command will be able to write its outputs at all."""
+that a command will be able to write its outputs at all.
+
+No write goes through a symbolic link: a link planted where arfm writes a file (a lock, a log, a
+result) would otherwise make arfm overwrite whatever it points to, with arfm's permissions.
+Targets that are links are refused with their name (:class:`SymlinkRefused`); files opened in
+place (locks, logs) are opened with ``O_NOFOLLOW``.
+"""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import IO
+
+
+class SymlinkRefused(OSError):
+    """arfm was asked to write a file whose path is a symbolic link."""
+
+
+def refuse_symlink(path: str | Path) -> None:
+    """Raise :class:`SymlinkRefused` when ``path`` itself is a symbolic link."""
+    if Path(path).is_symlink():
+        raise SymlinkRefused(
+            errno.ELOOP,
+            f"{path} is a symbolic link (to {os.readlink(path)}); arfm does not write through "
+            "links: remove it or choose another output",
+        )
+
+
+def open_nofollow(path: str | Path, flags: int, mode: int = 0o644) -> int:
+    """``os.open`` with ``O_NOFOLLOW``: a file descriptor, or :class:`SymlinkRefused`."""
+    try:
+        return os.open(path, flags | os.O_NOFOLLOW, mode)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            refuse_symlink(path)
+        raise
+
+
+def open_text_nofollow(path: str | Path, append: bool) -> IO[str]:
+    """A text file opened to append (or truncated and written), never through a link."""
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if append else os.O_TRUNC)
+    return os.fdopen(open_nofollow(path, flags), "a" if append else "w")
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> None:
-    """Run ``write(tmp_path)``, then rename onto ``path``; on failure remove the temporary."""
+    """Run ``write(tmp_path)``, then rename onto ``path``; on failure remove the temporary.
+
+    ``path`` must not be a symbolic link; whatever sits at the temporary name (ours by its pid:
+    a leftover, or a planted link) is removed first, so ``write`` creates a fresh file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    refuse_symlink(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
     try:
         write(tmp)
         os.replace(tmp, path)
@@ -43,7 +86,8 @@ def check_writable(folder: str | Path, what: str) -> None:
     probe = folder / f".arfm-write-check.{os.getpid()}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe.write_bytes(b"")
+        probe.unlink(missing_ok=True)
+        os.close(open_nofollow(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL))
         probe.unlink()
     except OSError as err:
         raise OutputNotWritable(

@@ -10,6 +10,8 @@ releases the lock when the holding process ends, however it ends, so a crashed o
 never leaves it stuck (its file stays until the next holder takes it over); a holder that ends
 normally removes the file. Acquiring checks that the locked file is still the one at the path,
 so removing it cannot let two writers in. Inside one process the lock is re-entrant per path.
+A lock path that is a symbolic link is refused (:class:`arfm.io.SymlinkRefused`), never written
+through.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import os
 import socket
 import time
 from pathlib import Path
+
+from arfm.io import open_nofollow
 
 LOCK_FILE = ".arfm.lock"
 
@@ -71,7 +75,7 @@ class OutputLock:
             self._key = key
             return self
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = open_nofollow(self.path, os.O_RDWR | os.O_CREAT)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:

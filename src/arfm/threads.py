@@ -27,6 +27,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from arfm.io import atomic_write_text
+
 CLAIMS = Path(tempfile.gettempdir()) / "arfm-threads"
 _registered: set[Path] = set()
 
@@ -113,7 +115,7 @@ def claim(n: int) -> None:
     with contextlib.suppress(OSError):
         CLAIMS.mkdir(parents=True, exist_ok=True)
         mine = CLAIMS / str(os.getpid())
-        mine.write_text(str(n))
+        atomic_write_text(mine, str(n))  # never through a link planted in the shared folder
         if mine not in _registered:  # one removal at exit, however often the claim changes
             _registered.add(mine)
             atexit.register(_unclaim, mine)

@@ -10,7 +10,12 @@ from safetensors.torch import load_file
 from arfm.train.checkpoint import resolve_checkpoint
 from arfm.train.config import DataConfig
 from arfm.train.loop import Trainer, TrainingError
-from arfm.train.sampling import AdvantageSampler, advantage_probabilities
+from arfm.train.sampling import (
+    AdvantageSampler,
+    advantage_probabilities,
+    effective_share,
+    temperature_for_share,
+)
 from tests.synthetic import make_metaworld_like
 from tests.train.conftest import tiny_config
 
@@ -54,6 +59,39 @@ def test_equal_advantages_give_the_uniform_distribution():
     task = torch.tensor([0, 0, 1, 1, 1])
     p = advantage_probabilities(torch.full((5,), 0.3), task, torch.arange(5), 1.0)
     torch.testing.assert_close(p, torch.full((5,), 0.2, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("target", [0.55, 0.7, 0.9])
+def test_temperature_for_share_matches_the_closed_form(target):
+    """One task, two episodes of n frames with mean advantages +d and -d: the better episode's
+    mass q = sigmoid(2d / T) and the share 1 / (2 (q^2 + (1 - q)^2)), so the target share s
+    needs q = (1 + sqrt(1/s - 1)) / 2 and T = 2d / logit(q)."""
+    n, d = 4, 0.8
+    episode = torch.repeat_interleave(torch.arange(2), n)
+    noise = torch.tensor([0.3, -0.3, 0.1, -0.1] * 2, dtype=torch.float64)
+    adv = d * (1 - 2 * episode).double() + noise
+    task = torch.zeros(2 * n, dtype=torch.long)
+    q = (1 + math.sqrt(1 / target - 1)) / 2
+    expected = 2 * d / math.log(q / (1 - q))
+    t = temperature_for_share(adv, task, episode, target, unit="episode")
+    assert t == pytest.approx(expected, rel=1e-9)
+    p = advantage_probabilities(adv, task, episode, t, "episode")
+    assert effective_share(p) == pytest.approx(target, rel=1e-9)
+
+
+def test_temperature_for_share_is_monotone_and_clamped():
+    g = torch.Generator().manual_seed(1)
+    episode = torch.repeat_interleave(torch.arange(9), torch.tensor([3, 5, 2, 6, 4, 4, 1, 7, 2]))
+    task = torch.tensor([0, 1, 0, 2, 1, 2, 0, 1, 2])[episode]
+    adv = torch.randn(len(episode), generator=g)
+    temps = [temperature_for_share(adv, task, episode, s) for s in (0.2, 0.4, 0.6, 0.8)]
+    assert temps == sorted(temps) and len(set(temps)) == 4
+    # equal advantages: every temperature draws uniformly, the share is 1 at any T
+    flat = torch.zeros(len(episode))
+    assert temperature_for_share(flat, task, episode, 0.5) == 1e-3
+    assert effective_share(advantage_probabilities(flat, task, episode, 1.0)) == pytest.approx(1)
+    with pytest.raises(ValueError, match="target_share"):
+        temperature_for_share(adv, task, episode, 0.0)
 
 
 def test_draws_follow_the_distribution_and_ranks_slice_one_global_draw():

@@ -16,6 +16,7 @@ whose standardised advantages happen to have a heavier upper tail does not take 
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
 
@@ -72,6 +73,51 @@ def advantage_probabilities(
     return p
 
 
+def effective_share(p: torch.Tensor) -> float:
+    """1 / (N sum p_i^2) of a distribution p [N] over frames: the share of the frames it
+    effectively draws from (1 for uniform, 1/N for a single frame)."""
+    return float(1.0 / (len(p) * (p.double() ** 2).sum()))
+
+
+def temperature_for_share(
+    advantages: torch.Tensor,
+    task_index: torch.Tensor,
+    episode_index: torch.Tensor,
+    target_share: float,
+    unit: str = "frame",
+    bounds: tuple[float, float] = (1e-3, 1e3),
+    iters: int = 60,
+) -> float:
+    """The temperature T at which :func:`advantage_probabilities` draws from ``target_share`` of
+    the frames (:func:`effective_share`), by bisection on log T within ``bounds``.
+
+    The share is 1 / (N times the collision probability of p); within each task p is a Gibbs
+    distribution of the advantages at temperature T, whose collision probability falls as T
+    rises, so the share increases with T and the root is unique. A target beyond what the bounds
+    reach gives the nearer bound (all advantages equal: every T draws uniformly, share 1, and the
+    lower bound is returned; it changes nothing there)."""
+    if not 0.0 < target_share <= 1.0:
+        raise ValueError(f"target_share must be in (0, 1], got {target_share}")
+
+    def share(t: float) -> float:
+        return effective_share(
+            advantage_probabilities(advantages, task_index, episode_index, t, unit)
+        )
+
+    lo, hi = math.log(bounds[0]), math.log(bounds[1])
+    if share(math.exp(lo)) >= target_share:
+        return bounds[0]
+    if share(math.exp(hi)) <= target_share:
+        return bounds[1]
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if share(math.exp(mid)) < target_share:
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(0.5 * (lo + hi))
+
+
 class AdvantageSampler:
     """Frame positions drawn i.i.d. (with replacement) from :func:`advantage_probabilities`."""
 
@@ -94,7 +140,7 @@ class AdvantageSampler:
     @functools.cached_property
     def effective_fraction(self) -> float:
         """1 / (N sum p_i^2): the share of the frames the distribution effectively draws from."""
-        return float(1.0 / (len(self.p) * (self.p**2).sum()))
+        return effective_share(self.p)
 
     def rows(self, step: int, rank: int) -> torch.Tensor:
         g = torch.Generator().manual_seed(self.seed * SEED_STRIDE + 104_729 * (step + 1))

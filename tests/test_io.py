@@ -1,0 +1,82 @@
+"""No write goes through a symbolic link: atomic writes, locks, logs, write checks, claims."""
+
+import os
+
+import pytest
+
+from arfm import io, threads
+from arfm.locks import OutputLock, lock_path
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A file elsewhere that a planted link points to; it must never change."""
+    path = tmp_path / "elsewhere" / "victim.txt"
+    path.parent.mkdir()
+    path.write_text("precious\n")
+    return path
+
+
+def test_atomic_write_refuses_a_link_target(tmp_path, victim):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "result.json").symlink_to(victim)
+    with pytest.raises(io.SymlinkRefused, match=r"result\.json is a symbolic link"):
+        io.atomic_write_json(out / "result.json", {"sr": 1.0})
+    assert victim.read_text() == "precious\n"
+    assert (out / "result.json").is_symlink()
+
+
+def test_atomic_write_removes_a_link_planted_at_its_temporary_name(tmp_path, victim):
+    target = tmp_path / "result.json"
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    tmp.symlink_to(victim)
+    io.atomic_write_text(target, "new\n")
+    assert target.read_text() == "new\n" and not target.is_symlink()
+    assert victim.read_text() == "precious\n"
+    assert not tmp.exists() and not tmp.is_symlink()
+
+
+def test_lock_refuses_a_link(tmp_path, victim):
+    out = tmp_path / "run"
+    out.mkdir()
+    lock_path(out).symlink_to(victim)
+    with pytest.raises(io.SymlinkRefused, match=r"\.arfm\.lock is a symbolic link"):
+        OutputLock(out, "arfm train").acquire()
+    assert victim.read_text() == "precious\n"
+    # a file lock beside a dataset, likewise
+    data = tmp_path / "data"
+    lock_path(data, file=True).symlink_to(victim)
+    with pytest.raises(io.SymlinkRefused):
+        OutputLock(data, "arfm collect", file=True).acquire()
+    assert victim.read_text() == "precious\n"
+
+
+@pytest.mark.parametrize("append", [True, False])
+def test_open_text_nofollow(tmp_path, victim, append):
+    log = tmp_path / "train_log.jsonl"
+    log.symlink_to(victim)
+    with pytest.raises(io.SymlinkRefused, match=r"train_log\.jsonl"):
+        io.open_text_nofollow(log, append=append)
+    assert victim.read_text() == "precious\n"
+    log.unlink()
+    log.write_text("a\n")
+    with io.open_text_nofollow(log, append=append) as f:
+        f.write("b\n")
+    assert log.read_text() == ("a\nb\n" if append else "b\n")
+
+
+def test_check_writable_does_not_follow_a_planted_probe(tmp_path, victim):
+    probe = tmp_path / f".arfm-write-check.{os.getpid()}"
+    probe.symlink_to(victim)
+    io.check_writable(tmp_path, "results")
+    assert victim.read_text() == "precious\n"
+    assert not probe.exists() and not probe.is_symlink()
+
+
+def test_thread_claim_does_not_follow_a_planted_link(tmp_path, victim, monkeypatch):
+    monkeypatch.setattr(threads, "CLAIMS", tmp_path / "claims")
+    (tmp_path / "claims").mkdir()
+    (tmp_path / "claims" / str(os.getpid())).symlink_to(victim)
+    threads.claim(1)  # refused quietly: a claim is advice, never worth an error
+    assert victim.read_text() == "precious\n"
