@@ -1,6 +1,7 @@
 """Throughput of ``arfm label``: labelled frames/s with two 64-px cameras, 1 and 2 workers, one run.
 
     .venv/bin/python benchmarks/label.py [--dataset DIR] [--episodes 24] [--length 100] [--size 64]
+        [--image_sizes 0,128,96,64 [--repeats 2]]
 
 Without ``--dataset`` it writes a synthetic Meta-World-shaped LeRobotDataset (two cameras of
 ``--size`` px stored as PNG in parquet, 7 joints, 4-dim actions, 80 fps) into a temporary folder;
@@ -12,12 +13,17 @@ side, on the same data:
 2. the whole labelling run (read, components, RTG, advantages, table and summary; no plots)
    with 1 worker (in process) and with 2 worker processes: wall-clock frames/s, and the CPU
    time per frame of this process and its workers together (on a shared machine the wall
-   clock depends on the load, the CPU time much less).
+   clock depends on the load, the CPU time much less);
+3. with ``--image_sizes``: the whole run with ``--size_workers`` workers (2) at each
+   ``--reward.image_size`` (0 = native), the sizes taken in turn ``--repeats`` times (alternating order, so a change of load
+   hits them alike) and the best run of each kept; frames/s relative to native side by side.
+   How the default ``image_size`` was chosen (docs/rewards.md): ``--size 256 --episodes 12``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import shutil
@@ -77,6 +83,12 @@ def synthetic_dataset(root: Path, episodes: int, length: int, size: int) -> Path
     return root
 
 
+def label_dataset(root: Path, cfg) -> None:
+    from arfm.rewards.labeller import label_dataset as label
+
+    label(root, cfg)
+
+
 def cpu_seconds() -> float:
     """User + system CPU time of this process and of its reaped children (the pool workers)."""
     own = resource.getrusage(resource.RUSAGE_SELF)
@@ -113,11 +125,19 @@ def main() -> None:
     parser.add_argument("--length", type=int, default=100, help="frames per synthetic episode")
     parser.add_argument("--size", type=int, default=64, help="synthetic image side (px)")
     parser.add_argument("--read_episodes", type=int, default=4, help="episodes of the read test")
+    parser.add_argument(
+        "--image_sizes",
+        default=None,
+        help="comma-separated --reward.image_size values to compare with 2 workers (0 = native)",
+    )
+    parser.add_argument("--repeats", type=int, default=2, help="rounds of the image-size test")
+    parser.add_argument(
+        "--size_workers", type=int, default=2, help="workers of the image-size test"
+    )
     args = parser.parse_args()
 
     from arfm.data.episodes import open_dataset
     from arfm.rewards.config import LabelConfig
-    from arfm.rewards.labeller import label_dataset
 
     with tempfile.TemporaryDirectory(prefix="arfm-bench-label-") as tmp:
         root = Path(tmp) / "ds"
@@ -151,6 +171,44 @@ def main() -> None:
             name = f"{workers} worker{'s' if workers > 1 else ''}"
             print(f"   {name:<9} {rates[workers]:9.0f} frames/s   {cpu_ms:6.2f} CPU ms/frame")
         print(f"   speed-up 2 vs 1 workers: {rates[2] / rates[1]:.2f}x")
+
+        if args.image_sizes:
+            sizes = [int(x) for x in args.image_sizes.split(",") if x.strip()]
+            compare_image_sizes(root, meta.total_frames, sizes, args.repeats, args.size_workers)
+
+
+def compare_image_sizes(
+    root: Path, n_frames: int, sizes: list[int], repeats: int, workers: int
+) -> None:
+    """Section 3: the whole run at each image size, best of ``repeats`` rounds."""
+    from dataclasses import replace
+
+    from arfm.rewards.config import LabelConfig, RewardConfig
+
+    print(
+        f"\n3. arfm label, {workers} worker(s), by --reward.image_size (best of {repeats} rounds)"
+    )
+    rates: dict[int, float] = {}
+    cpu: dict[int, float] = {}
+    for r in range(repeats):
+        for size in sizes if r % 2 == 0 else sizes[::-1]:
+            cfg = LabelConfig(workers=workers, progress=False, plots=False)
+            cfg = replace(cfg, reward=RewardConfig(image_size=size))
+            t0, c0 = time.perf_counter(), cpu_seconds()
+            label_dataset(root, cfg)
+            rate = n_frames / (time.perf_counter() - t0)
+            cpu_ms = (cpu_seconds() - c0) / n_frames * 1e3
+            rates[size] = max(rates.get(size, 0.0), rate)
+            cpu[size] = min(cpu.get(size, math.inf), cpu_ms)
+    base = rates.get(0, rates[sizes[0]])
+    # Episodes are labelled independently, so n free cores label n / (CPU time per frame).
+    print("   size       frames/s   vs native   CPU ms/frame   2 free cores at that CPU time")
+    for size in sizes:
+        name = "native" if size == 0 else f"{size} px"
+        print(
+            f"   {name:<9} {rates[size]:9.0f}   {rates[size] / base:8.2f}x   {cpu[size]:12.2f}"
+            f"   {2000 / cpu[size]:9.0f} frames/s"
+        )
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ def test_label_help_lists_the_issue_options(capsys):
         "--dataset", "--repo_id", "--camera_main", "--camera_wrist", "--joints", "--gamma",
         "--rtg_normalization", "--group", "--standardize", "--workers", "--reward.k_mse",
         "--reward.preset", "costliest",
-        "--segmentation.pause_min_s",
+        "--segmentation.pause_min_s", "--success_file", "--allow_missing", "--reward.image_size",
     ):  # fmt: skip
         assert option in out, option
 
@@ -51,11 +51,23 @@ def test_label_command_reports_bad_input_and_writes_nothing(libero_copy, capsys)
     assert not (libero_copy / LABELS_FILE).exists()
 
 
-def test_repo_id_finds_a_local_dataset(libero_copy, monkeypatch, capsys):
+@pytest.mark.parametrize("spelling", ["--dataset.repo_id", "--repo_id"])
+def test_repo_id_finds_a_local_dataset(libero_copy, monkeypatch, capsys, spelling):
     monkeypatch.setenv("HF_LEROBOT_HOME", str(libero_copy.parent))
-    argv = ["label", "--repo_id", libero_copy.name, "--workers", "1", "--progress", "false"]
+    argv = ["label", spelling, libero_copy.name, "--workers", "1", "--progress", "false"]
     assert main([*argv, "--plots", "false"]) == 0
     assert (libero_copy / LABELS_FILE).is_file()
+
+
+def test_a_repo_id_not_on_disk_names_where_it_looked(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    monkeypatch.delenv("HF_LEROBOT_HOME", raising=False)
+    monkeypatch.delenv("HF_HUB_CACHE", raising=False)
+    assert main(["label", "--dataset.repo_id", "me/so100_pick", "--progress", "false"]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "hf" / "lerobot" / "me" / "so100_pick") in err
+    assert "hf download me/so100_pick --repo-type dataset" in err
+    assert "Errno" not in err
 
 
 def test_label_refuses_a_busy_dataset_before_labelling(libero_copy, capsys):
@@ -69,4 +81,4 @@ def test_label_refuses_a_busy_dataset_before_labelling(libero_copy, capsys):
         assert f"pid {pid}" in err and "arfm collect" in err
         assert not (libero_copy / LABELS_FILE).exists()
     assert lock_path(libero_copy, file=True).parent == libero_copy.parent
-    assert main(["label"]) == 2 and "give --dataset" in capsys.readouterr().err
+    assert main(["label"]) == 2 and "give --dataset.root" in capsys.readouterr().err

@@ -12,6 +12,7 @@ last checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -290,14 +291,22 @@ def label_suite(
     record_labels(base, evaluated, settings)
 
 
-# LabelConfig fields that do not change the labels (how the labeller runs and what it draws)
-NOT_LABELS = ("workers", "plots", "plot_episodes", "progress")
+# LabelConfig fields that do not change the labels (how the labeller runs, what it draws, and
+# whether it may run with few components: it labels the same either way)
+NOT_LABELS = ("workers", "plots", "plot_episodes", "progress", "allow_missing")
 
 
 def label_settings(config: dict) -> dict:
     """The settings of a LabelConfig dict that decide the labels (the labels' own record of
     their config, or the one wanted): two label tables with equal settings on one dataset are
-    equal."""
+    equal. A record written before a field existed gets that field's default (a new option
+    whose default labels as before does not make old labels look stale)."""
+    from arfm.config import from_dict, to_dict
+    from arfm.rewards.config import LabelConfig
+
+    # A record of fields that no longer exist is compared as it is (so it differs).
+    with contextlib.suppress(ValueError, TypeError):
+        config = to_dict(from_dict(LabelConfig, config))
     return json.loads(json.dumps({k: v for k, v in config.items() if k not in NOT_LABELS}))
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -14,14 +13,20 @@ from arfm.rewards.config import LabelConfig
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--dataset",
+        "--dataset.root",
+        dest="dataset",
         type=Path,
         default=None,
-        help="root folder of the LeRobotDataset v3.0 (the one holding meta/info.json)",
+        help="root folder of the LeRobotDataset v3.0 (the one holding meta/info.json); "
+        "--dataset.root is LeRobot's spelling",
     )
     parser.add_argument(
+        "--dataset.repo_id",
         "--repo_id",
+        dest="repo_id",
         default=None,
-        help="dataset id; without --dataset the root is $HF_LEROBOT_HOME/REPO_ID (never downloaded)",
+        help="the dataset's hub id, as lerobot-train names it; without --dataset it is found "
+        "offline in $HF_LEROBOT_HOME/ID or a hub cache (never downloaded)",
     )
     config.add_arguments(parser, LabelConfig, defaults=LabelConfig())
 
@@ -30,12 +35,10 @@ def _dataset_root(args: argparse.Namespace) -> Path:
     if args.dataset is not None:
         return args.dataset
     if args.repo_id is None:
-        raise ValueError("give --dataset DIR (or --repo_id of a local dataset)")
-    from huggingface_hub.constants import HF_HOME
+        raise ValueError("give --dataset.root DIR (or --dataset.repo_id ID of a local dataset)")
+    from arfm.hub import resolve_dataset
 
-    # LeRobot's default location of local datasets (lerobot.utils.constants.HF_LEROBOT_HOME).
-    home = Path(os.getenv("HF_LEROBOT_HOME", Path(HF_HOME) / "lerobot")).expanduser()
-    return home / args.repo_id
+    return resolve_dataset(args.repo_id)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,10 +48,16 @@ def run(args: argparse.Namespace) -> int:
     from arfm.rewards.labeller import label_dataset
     from arfm.rewards.profiles import ranking_figures
 
+    def show_inputs(inputs) -> None:
+        print("\n".join(inputs.describe()), flush=True)
+        warning = inputs.warning()
+        if warning:
+            print(f"arfm label: {warning}", file=sys.stderr, flush=True)
+
     try:
         root = _dataset_root(args)
         cfg = config.apply_arguments(LabelConfig(), args)
-        result = label_dataset(root, cfg, repo_id=args.repo_id)
+        result = label_dataset(root, cfg, repo_id=args.repo_id, on_inputs=show_inputs)
     except (DatasetError, FileNotFoundError, ValueError, OutputBusyError) as err:
         print(f"arfm label: error: {err}", file=sys.stderr)
         return 2
@@ -59,8 +68,9 @@ def run(args: argparse.Namespace) -> int:
         f"({s['timing']['frames_per_s']:.0f} frames/s)"
     )
     print(f"components used ({len(s['components']['used'])}): {', '.join(s['components']['used'])}")
-    for name, why in s["components"]["missing"].items():
-        print(f"  left out {name}: {why}")
+    missing = s["components"]["missing"]
+    if missing:
+        print(f"components left out ({len(missing)}, see the warning above): {', '.join(missing)}")
     for task, t in s["returns"]["per_task"].items():
         g = t["return"]
         sr = "n/a" if t["success_rate"] is None else f"{t['success_rate']:.2f}"

@@ -100,6 +100,27 @@ def weighted_sum(components: Mapping[str, np.ndarray]) -> np.ndarray:
 # ---- images -------------------------------------------------------------------------------
 
 
+def shrunk_size(height: int, width: int, side: int | None) -> tuple[int, int]:
+    """(height, width) of a frame compared at ``side`` (:func:`shrink`)."""
+    if not side or max(height, width) <= side:
+        return height, width
+    scale = side / max(height, width)
+    return max(1, round(height * scale)), max(1, round(width * scale))
+
+
+def shrink(frames: np.ndarray | None, side: int | None) -> np.ndarray | None:
+    """Frames [T, H, W, C] with their longer side scaled down to ``side`` px, aspect ratio kept
+    (OpenCV's area interpolation, which averages the pixels each output pixel covers); frames
+    no larger than that, ``side`` 0 or None, and None come back unchanged (the same array)."""
+    if frames is None:
+        return None
+    h, w = shrunk_size(*frames.shape[1:3], side)
+    if (h, w) == frames.shape[1:3]:
+        return frames
+    out = [cv2.resize(f, (w, h), interpolation=cv2.INTER_AREA) for f in frames]  # (width, height)
+    return np.stack(out).reshape(len(frames), h, w, *frames.shape[3:])
+
+
 def image_mse_reward(frames: np.ndarray, goal: np.ndarray, k_mse: float) -> np.ndarray:
     """exp(-k_mse * mean((o_t - o*_t)^2)) with pixels in [0, 1]; uint8 [T, H, W, C] -> [T]."""
     out = np.empty(len(frames), dtype=np.float64)

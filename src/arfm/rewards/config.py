@@ -11,6 +11,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 PRESETS = ("default", "paper")
+# Of the sizes measured, the largest that keeps labelling 256-px cameras above 300 frames/s on
+# 2 cores (benchmarks/label.py; docs/rewards.md, "Image size").
+IMAGE_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,8 @@ class RewardConfig:
     """ORB: the most keypoints kept per image (OpenCV's default)."""
     orb_patch_size: int = 0
     """ORB patch and border size in pixels; 0 = min(31, image side / 4) (31 finds nothing in 64-px images)."""
+    image_size: int | None = IMAGE_SIZE
+    """Side in px that the image similarity components (MSE, SSIM, ORB) shrink camera frames to before comparing them: the longer side becomes this, the aspect ratio is kept (area interpolation); a camera no larger is compared as it is; 0 or none = always native. The default keeps labelling above 300 frames/s on 2 cores with 256-px cameras (docs/rewards.md)."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -39,6 +44,8 @@ class RewardConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value}")
         if self.orb_features < 1:
             raise ValueError(f"orb_features must be >= 1, got {self.orb_features}")
+        if self.image_size is not None and self.image_size < 0:
+            raise ValueError(f"image_size must be >= 0 (0 or none = native), got {self.image_size}")
         if self.orb_patch_size != 0 and self.orb_patch_size < 3:
             raise ValueError(f"orb_patch_size must be 0 (auto) or >= 3, got {self.orb_patch_size}")
 
@@ -47,10 +54,10 @@ class RewardConfig:
 class SegmentationConfig:
     """Thresholds of the sub-goal key frames."""
 
-    gripper_dim: int = -1
-    """Action dimension holding the gripper command (-1 = the last: Meta-World action[3], LIBERO action[6])."""
-    gripper_threshold: float = 0.0
-    """A gripper command above this counts as closed."""
+    gripper_dim: int | Literal["auto"] = "auto"
+    """Action dimension holding the gripper command (negative counts from the end); auto = every dimension whose name in meta/info.json contains "gripper" (both arms of bimanual data; one or two such names), else the last (Meta-World action[3], LIBERO action[6])."""
+    gripper_threshold: float | Literal["auto"] = "auto"
+    """A gripper command above this counts as closed; auto = 0 on Meta-World and LIBERO data (their commands are in [-1, 1]), else per gripper dimension the midpoint of the 1st and 99th percentiles of its command over the dataset's actions (50 for a gripper in [0, 100]; docs/rewards.md)."""
     gripper_min_hold: int = 3
     """A gripper change counts once the new state holds for this many frames (filters flicker)."""
     pause_speed_ratio: float = 0.05
@@ -63,8 +70,15 @@ class SegmentationConfig:
     def __post_init__(self) -> None:
         if self.gripper_min_hold < 1:
             raise ValueError(f"gripper_min_hold must be >= 1, got {self.gripper_min_hold}")
-        if not math.isfinite(self.gripper_threshold):
-            raise ValueError(f"gripper_threshold must be finite, got {self.gripper_threshold}")
+        if self.gripper_dim != "auto" and not isinstance(self.gripper_dim, int):
+            raise ValueError(f"gripper_dim must be an integer or auto, got {self.gripper_dim!r}")
+        if self.gripper_threshold != "auto" and not (
+            isinstance(self.gripper_threshold, int | float)
+            and math.isfinite(self.gripper_threshold)
+        ):
+            raise ValueError(
+                f"gripper_threshold must be a finite number or auto, got {self.gripper_threshold!r}"
+            )
         if not 0.0 <= self.pause_speed_ratio < 1.0:
             raise ValueError(f"pause_speed_ratio must be in [0, 1), got {self.pause_speed_ratio}")
         if not 0.0 < self.pause_reference_quantile <= 1.0:
@@ -80,13 +94,17 @@ class LabelConfig:
     """What ``arfm label`` computes and how (docs/rewards.md, docs/algorithm.md)."""
 
     camera_main: str | None = "auto"
-    """Main (agent-view) camera key; auto = the layout's default; none = leave its components out."""
+    """Main (agent-view) camera key; auto = the layout's default (Meta-World corner, LIBERO image), else the first camera not named like a wrist camera, one named front, top, main, ... first (docs/rewards.md); none = leave its components out."""
     camera_wrist: str | None = "auto"
-    """Wrist/gripper camera key; auto = the layout's default; none = leave its components out."""
+    """Wrist/gripper camera key; auto = the layout's default (Meta-World gripperPOV, LIBERO image2), else the first camera whose name contains wrist, gripper or hand; none = leave its components out."""
     joints: str | None = "auto"
-    """Joint-position key; auto = observation.joints (Meta-World) or observation.state (LIBERO)."""
+    """Joint-position key; auto = observation.joints (Meta-World), observation.state (LIBERO), else observation.joints if present, else observation.state; none = leave its components out."""
     success: str | None = "auto"
     """Episode success: auto (arfm_collection.json, else next.success), a bool column (any frame true), all (every episode: demonstration-only data such as LIBERO), none (no success term, and so no time-to-success cost)."""
+    success_file: str | None = None
+    """JSON file of the episodes' outcomes, taking the place of --success: {"failed": [3, 7]} (every other episode successful), {"successful": [0, 1]} (every other episode failed), or both lists naming every episode once (docs/rewards.md)."""
+    allow_missing: bool = False
+    """Label even when the reward would see no observation (no camera and no joint component, only the action terms, progress and success); otherwise arfm label stops and names the options that would add one."""
     gamma: float = 1.0
     """Discount of the return-to-go (1 = undiscounted, as in ReinboT and the paper)."""
     rtg_normalization: Literal["none", "per_step"] = "none"
@@ -124,3 +142,10 @@ class LabelConfig:
         for name in ("camera_main", "camera_wrist", "joints", "success"):
             if getattr(self, name) == "":
                 raise ValueError(f"{name}: give a key, auto or none")
+        if self.success_file == "":
+            raise ValueError("success_file: give a path or none")
+        if self.success_file is not None and self.success != "auto":
+            raise ValueError(
+                f"give --success or --success_file, not both (got --success {self.success} and "
+                f"--success_file {self.success_file})"
+            )

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from arfm.rewards import components as C
 from arfm.rewards.config import RewardConfig, SegmentationConfig
-from arfm.rewards.segmentation import Segmentation, segment_episode
+from arfm.rewards.segmentation import GripperRule, Segmentation, segment_episode
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,15 +105,24 @@ def label_episode(
     fps: float,
     reward: RewardConfig = DEFAULT_REWARD,
     segmentation: SegmentationConfig = DEFAULT_SEGMENTATION,
+    gripper: GripperRule | None = None,
 ) -> tuple[dict[str, np.ndarray], Segmentation]:
     """Every component whose input is available, name -> [T] float64 in table order, and the
     sub-goal segments.
 
+    Camera frames are compared at ``reward.image_size`` (:func:`arfm.rewards.components.shrink`).
+    ``gripper``: the dataset's gripper rule (None: the config's, measured on this episode alone).
     Under the default preset these are the per-episode values that
     :func:`arfm.rewards.presets.apply_scales`, :func:`arfm.rewards.presets.progress_cost` and the
     failure cost complete with dataset-wide statistics; under the paper preset they are the components.
     """
-    seg = segment_episode(inputs.actions, inputs.joints, fps, segmentation)
+    if reward.image_size:
+        inputs = replace(
+            inputs,
+            camera_main=C.shrink(inputs.camera_main, reward.image_size),
+            camera_wrist=C.shrink(inputs.camera_wrist, reward.image_size),
+        )
+    seg = segment_episode(inputs.actions, inputs.joints, fps, segmentation, gripper)
     compute = COMPUTE_OF[reward.preset]
     out = {
         c.name: compute[c.name](inputs, seg, fps, reward)

@@ -1,9 +1,11 @@
 """Label every frame of a LeRobotDataset: the dense reward, return-to-go and advantage (docs/rewards.md, docs/algorithm.md).
 
-1. Inputs: the layout is detected from the dataset's keys (Meta-World as written by
-   ``arfm collect``, LIBERO as ported to LeRobot, or neither) and gives the default camera and
-   joint keys; a component whose input is missing is left out and reported, its weight is not
-   given to the others.
+1. Inputs (:mod:`arfm.rewards.inputs`): the layout is detected from the dataset's keys
+   (Meta-World as written by ``arfm collect``, LIBERO as ported to LeRobot) and gives the default
+   camera and joint keys; any other dataset gets them from its features (camera names, action
+   names); an ``auto`` gripper threshold is measured on the dataset's actions. A component whose
+   input is missing is left out and reported, its weight is not given to the others; a run whose
+   reward would see no observation (no camera, no joints) stops unless ``allow_missing``.
 2. Episodes, in parallel worker processes (spawn): each episode's columns are read in bulk
    (:mod:`arfm.data.episodes`), checked (finite actions, state and joints), segmented into sub-goals
    and turned into per-frame components (:mod:`arfm.rewards.episode`).
@@ -23,7 +25,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,14 +43,16 @@ from arfm.data.labels import LABELS_FILE, dataset_fingerprint, write_labels, wri
 from arfm.io import check_writable
 from arfm.locks import OutputLock
 from arfm.rewards import presets
-from arfm.rewards.components import COMPONENTS, WEIGHTS, weighted_sum
+from arfm.rewards.components import COMPONENTS, WEIGHTS, shrunk_size, weighted_sum
 from arfm.rewards.config import LabelConfig
 from arfm.rewards.inputs import (
     MIN_EPISODE_LENGTH,
     EpisodeLabels,
     ResolvedInputs,
+    floor_error,
     init_worker,
     label_one_episode,
+    read_success_file,
     resolve_inputs,
     worker_job,
 )
@@ -160,25 +164,34 @@ def profiles_of(
 
 
 def label_dataset(
-    root: str | Path, cfg: LabelConfig = DEFAULT_CONFIG, repo_id: str | None = None
+    root: str | Path,
+    cfg: LabelConfig = DEFAULT_CONFIG,
+    repo_id: str | None = None,
+    on_inputs: Callable[[ResolvedInputs], None] | None = None,
 ) -> LabelResult:
     """Label every frame of the LeRobotDataset at ``root`` and write the outputs there.
 
-    Everything that can be checked before the work starts (keys, episode lengths, suites) is
-    checked first; a bad episode found while labelling stops the run before anything is written.
+    Everything that can be checked before the work starts (keys, the floor, the success file,
+    episode lengths, suites) is checked first; a bad episode found while labelling stops the run
+    before anything is written. ``on_inputs`` sees the resolved keys before the floor is checked
+    (``arfm label`` prints them and the left-out components).
     """
     meta = open_dataset(root)  # a missing or broken dataset is reported as such, first
     check_writable(meta.root, LABELS_FILE)
     with OutputLock(meta.root, "arfm label", file=True):
-        return _label_dataset(meta, cfg, repo_id)
+        return _label_dataset(meta, cfg, repo_id, on_inputs)
 
 
-def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None) -> LabelResult:
+def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None, on_inputs) -> LabelResult:
     from arfm.rewards import plots
 
     started = time.perf_counter()
     collection = load_collection(meta.root)
     inputs = resolve_inputs(meta, cfg, collection)
+    if on_inputs is not None:
+        on_inputs(inputs)
+    if inputs.sees_no_observation() and not cfg.allow_missing:
+        raise DatasetError(floor_error(inputs))
     for ep in meta.episodes:
         if ep.length < MIN_EPISODE_LENGTH:
             raise DatasetError(
@@ -187,9 +200,12 @@ def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None) -> LabelResult:
             )
     suites = episode_suites(meta, collection) if cfg.group == "suite" else None
 
-    recorded_success = (
-        {e: r.success for e, r in collection.episodes.items()} if collection else None
-    )
+    if inputs.success == "file":
+        recorded_success = read_success_file(cfg.success_file, meta)
+    else:
+        recorded_success = (
+            {e: r.success for e, r in collection.episodes.items()} if collection else None
+        )
     episodes = _label_episodes(meta, inputs, cfg, recorded_success)
     used = [c.name for c in COMPONENTS if c.name not in inputs.missing]
     index = np.concatenate([e.index for e in episodes])
@@ -249,6 +265,7 @@ def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None) -> LabelResult:
         "n_frames": len(index),
         "fps": meta.fps,
         "inputs": inputs.as_dict(),
+        "images": _compared_sizes(meta, inputs, cfg.reward.image_size),
         "preset": preset_summary,
         "components": {
             "used": used,
@@ -311,6 +328,22 @@ def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None) -> LabelResult:
             )
         )
     return LabelResult(table=table, summary=summary, paths=paths)
+
+
+def _compared_sizes(meta: DatasetMeta, inputs: ResolvedInputs, side: int | None) -> dict:
+    """camera key -> its native and compared [height, width] (``--reward.image_size``)."""
+    out = {}
+    for key in dict.fromkeys(k for k in (inputs.camera_main, inputs.camera_wrist) if k):
+        spec = meta.features[key]
+        names, shape = list(spec.get("names") or []), spec["shape"]
+        at = (
+            [names.index(n) for n in ("height", "width")]
+            if {"height", "width"} <= set(names)
+            else [0, 1]
+        )
+        h, w = int(shape[at[0]]), int(shape[at[1]])
+        out[key] = {"native": [h, w], "compared": list(shrunk_size(h, w, side))}
+    return {"image_size": side, "cameras": out}
 
 
 def _stats(values) -> dict:

@@ -4,7 +4,8 @@ An episode of T frames is cut at key frames:
 
 - gripper changes: the first frame t whose binarised gripper command (closed = command >
   ``gripper_threshold``) differs from the current state and keeps the new state for
-  ``gripper_min_hold`` frames (t included); noise-induced flicker shorter than that is ignored;
+  ``gripper_min_hold`` frames (t included); noise-induced flicker shorter than that is ignored.
+  With two grippers (bimanual data) either one's changes cut the episode;
 - pauses: the first frame of a run of frames whose joint speed |q'_t| stays below
   ``pause_speed_ratio`` times a reference speed (the ``pause_reference_quantile`` of the episode's
   speeds, so the threshold is free of the joints' units and the dataset's fps) for at least
@@ -44,6 +45,50 @@ class Segmentation:
     @property
     def n_segments(self) -> int:
         return len(self.key_frames)
+
+
+@dataclass(frozen=True)
+class GripperRule:
+    """Where the gripper commands are and when each counts as closed (resolved, no auto)."""
+
+    dims: tuple[int, ...]
+    """Action dimensions of the gripper commands (one per gripper)."""
+    thresholds: tuple[float, ...]
+    """Per dimension: a command above it counts as closed."""
+
+
+def gripper_range(command: np.ndarray) -> tuple[float, float]:
+    """The 1st and 99th percentiles of a gripper command [N] (finite values only; (0, 0) when
+    there is none): its range, robust to a few outliers."""
+    command = np.asarray(command, dtype=np.float64)
+    finite = command[np.isfinite(command)]
+    if not len(finite):
+        return 0.0, 0.0
+    low, high = np.percentile(finite, [1.0, 99.0])
+    return float(low), float(high)
+
+
+def gripper_midpoint(command: np.ndarray) -> float:
+    """The ``auto`` threshold of a gripper command [N]: the midpoint of :func:`gripper_range`."""
+    low, high = gripper_range(command)
+    return (low + high) / 2.0
+
+
+def gripper_rule(
+    cfg: SegmentationConfig, actions: np.ndarray, dims: tuple[int, ...] | None = None
+) -> GripperRule:
+    """The rule of ``cfg`` on ``actions`` [N, D_a]: ``dims`` where given (what the labeller found
+    in the dataset's action names), else ``cfg.gripper_dim`` (auto: the last); an ``auto``
+    threshold is measured on these actions (the labeller passes the whole dataset's)."""
+    actions = np.asarray(actions)
+    if dims is None:
+        dims = (-1,) if cfg.gripper_dim == "auto" else (int(cfg.gripper_dim),)
+    dims = tuple(d % actions.shape[1] for d in dims)
+    if cfg.gripper_threshold == "auto":
+        thresholds = tuple(gripper_midpoint(actions[:, d]) for d in dims)
+    else:
+        thresholds = (float(cfg.gripper_threshold),) * len(dims)
+    return GripperRule(dims=dims, thresholds=thresholds)
 
 
 def gripper_change_frames(gripper: np.ndarray, threshold: float, min_hold: int) -> np.ndarray:
@@ -98,17 +143,25 @@ def segments_from_key_frames(key_frames: np.ndarray, length: int) -> Segmentatio
 
 
 def segment_episode(
-    actions: np.ndarray, joints: np.ndarray | None, fps: float, cfg: SegmentationConfig
+    actions: np.ndarray,
+    joints: np.ndarray | None,
+    fps: float,
+    cfg: SegmentationConfig,
+    gripper: GripperRule | None = None,
 ) -> Segmentation:
-    """Sub-goal segments from the gripper command (actions [T, D_a]) and pauses (joints [T, D_q]).
+    """Sub-goal segments from the gripper commands (actions [T, D_a]) and pauses (joints [T, D_q]).
 
+    ``gripper``: the dataset's rule; None = :func:`gripper_rule` of ``cfg`` on this episode alone.
     Without joints, only gripper changes and the last frame cut the episode.
     """
     actions = np.asarray(actions)
-    gripper = gripper_change_frames(
-        actions[:, cfg.gripper_dim], cfg.gripper_threshold, cfg.gripper_min_hold
-    )
-    keys = [gripper]
+    rule = gripper if gripper is not None else gripper_rule(cfg, actions)
+    changes = [
+        gripper_change_frames(actions[:, d], threshold, cfg.gripper_min_hold)
+        for d, threshold in zip(rule.dims, rule.thresholds, strict=True)
+    ]
+    gripper_frames = np.unique(np.concatenate(changes)).astype(np.int64)
+    keys = [gripper_frames]
     if joints is not None:
         speed = joint_speed(joints, fps)
         keys.append(
@@ -117,4 +170,4 @@ def segment_episode(
             )
         )
     seg = segments_from_key_frames(np.concatenate(keys), len(actions))
-    return replace(seg, gripper_frames=gripper)
+    return replace(seg, gripper_frames=gripper_frames)
