@@ -1,6 +1,7 @@
 # The two commands of the quick start: `make demo` and `make test`. Each creates .venv with
 # Python 3.12 when it is missing or older than pyproject.toml / requirements.lock, installs arfm
-# into it with every dependency at the version of requirements.lock, and runs.
+# into it with the benchmark's simulator (the bench extra) and the test tools (dev), every
+# dependency at the version of requirements.lock, and runs.
 
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -29,7 +30,7 @@ $(STAMP): pyproject.toml requirements.lock
 		"$(PYTHON312)" -m venv $(VENV); \
 	fi
 	$(BIN)/python -m pip install -qq --upgrade pip
-	$(BIN)/python -m pip install -qq -c requirements.lock -e ".[dev]"
+	$(BIN)/python -m pip install -qq -c requirements.lock -e ".[bench,dev]"
 	@touch $(STAMP)
 
 env: $(STAMP)
@@ -38,8 +39,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks tools
 	$(BIN)/ruff format --check src tests benchmarks tools
 
+# The suite in one process per core (pytest-xdist), at most 4, since every process builds the
+# session fixtures it needs (collected datasets, tiny models) for itself.
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --maxprocesses 4
 
 demo: $(STAMP)
 	$(BIN)/arfm demo

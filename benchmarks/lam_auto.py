@@ -83,7 +83,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from arfm.io import atomic_write_json, atomic_write_text
-    from arfm.train.checkpoint import resolve_checkpoint
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
     from arfm.train.loop import LOG_FILE, Trainer
 
     results = {}
@@ -93,7 +93,7 @@ def main() -> None:
         out = Path(args.out) / f"arfm-{name.replace(':', '')}"
         cfg = train_config(args.dataset, setting, args.steps, out)
         try:
-            done = resolve_checkpoint(out).name == f"step_{args.steps:08d}"
+            done = checkpoint_step(resolve_checkpoint(out)) == args.steps
         except FileNotFoundError:
             done = False
         if not done:

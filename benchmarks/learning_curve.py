@@ -113,7 +113,9 @@ def trained_to(run: Path) -> int:
 
 
 def checkpoint_at(run: Path, step: int) -> Path:
-    return run / "checkpoints" / f"step_{step:08d}"
+    from arfm.train.checkpoint import checkpoint_at as saved_at
+
+    return saved_at(run, step)
 
 
 def evaluate(args, ckpt: Path, path: Path) -> dict:

@@ -5,8 +5,12 @@ import os
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 # One thread count for every test, whatever else loads the machine (arfm.threads would adapt to
-# the load; a resumed run must run with the thread count of the run it compares with).
-os.environ.setdefault("OMP_NUM_THREADS", str(len(os.sched_getaffinity(0))))
+# the load; a resumed run must run with the thread count of the run it compares with): the
+# machine's cores, shared out among pytest-xdist's workers when the suite runs in several.
+os.environ.setdefault(
+    "OMP_NUM_THREADS",
+    str(max(1, len(os.sched_getaffinity(0)) // int(os.getenv("PYTEST_XDIST_WORKER_COUNT", "1")))),
+)
 
 import pytest
 import torch
@@ -38,3 +42,23 @@ def camera_dataset(tmp_path_factory):
     )
     write_synthetic_labels(root)
     return root
+
+
+@pytest.fixture(scope="session")
+def so100_dataset(tmp_path_factory):
+    """An SO-100-style LeRobotDataset (tests/foreign_robots.py: 4 episodes of 30-34 frames at
+    30 fps, cameras front and wrist of 40 px, 6-dim state and action, the gripper in [0, 100],
+    no success column). Read-only: copy it to change it (labelling writes into its root)."""
+    from tests.foreign_robots import so100_like
+
+    return so100_like(tmp_path_factory.mktemp("so100") / "ds")
+
+
+@pytest.fixture(scope="session")
+def aloha_dataset(tmp_path_factory):
+    """A bimanual ALOHA-style LeRobotDataset (tests/foreign_robots.py: 4 episodes of 30-34 frames
+    at 50 fps, cameras cam_high, cam_left_wrist and cam_right_wrist of 40 px, 14-dim state and
+    action, a next.success column, episode 2 failed). Read-only: copy it to change it."""
+    from tests.foreign_robots import aloha_like
+
+    return aloha_like(tmp_path_factory.mktemp("aloha") / "ds")

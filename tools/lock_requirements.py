@@ -1,4 +1,4 @@
-"""Pin every dependency of arfm: resolve pyproject.toml's dependencies (dev extra included) to the
+"""Pin every dependency of arfm: resolve pyproject.toml's dependencies (bench and dev extras) to the
 newest versions they allow and write them all to requirements.lock, the pip constraints that
 `make test` and `make demo` install with. Run it through `make lock`, then `make test`.
 
@@ -33,7 +33,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         cmd = [sys.executable, "-m", "pip", "install", "-q", "--dry-run", "--ignore-installed",
-               "--report", str(report), "-e", f"{root}[dev]"]  # fmt: skip
+               "--report", str(report), "-e", f"{root}[bench,dev]"]  # fmt: skip
         if args.keep:
             cmd += ["-c", str(root / "requirements.lock")]
         subprocess.run(cmd, check=True)

@@ -64,4 +64,8 @@ def test_the_plugin_section_nests_the_objectives_own_configs():
         typing.get_type_hints(ObjectiveConfig),
     )
     assert section["solver"] is objective["solver"] and section["rwr"] is objective["rwr"]
-    assert PluginObjective(method="rwr").objective() == ObjectiveConfig(method="rwr")
+    # with LeRobot's solver defaults (lambda auto), as arfm train gives a LeRobot policy
+    from arfm.core.alpha import LEROBOT_SOLVER
+
+    expected = ObjectiveConfig(method="rwr", solver=LEROBOT_SOLVER)
+    assert PluginObjective(method="rwr").objective() == expected

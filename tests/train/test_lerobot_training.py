@@ -27,11 +27,26 @@ def log_rows(out):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pi0", "smolvla"])
-def test_arfm_steps_on_a_lerobot_policy_and_a_checkpoint_lerobot_loads(
+def test_arfm_steps_on_a_lerobot_policy_and_lerobots_loaders_read_its_checkpoint(
     camera_dataset, tmp_path, kind
 ):
+    """LeRobot's own loaders read OUT/checkpoints/last/pretrained_model: the policy class's
+    from_pretrained, make_pre_post_processors, and the calls `lerobot-eval --policy.path=DIR`
+    makes (PreTrainedConfig.from_pretrained, make_policy for an environment, the processors
+    from the folder); all get the EMA weights that arfm evaluates with."""
+    from contextlib import nullcontext
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.envs.configs import MetaworldEnv
+    from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
+
+    from arfm.policies.lerobot.pi0 import TinySizes, local_tokenizer, tiny_backbone
+    from arfm.train.checkpoint import load_policy
+    from tests.policies.lerobot.test_adapter import raw_batch
+
     out = tmp_path / "run"
-    assert train(camera_dataset, out, kind) == 0
+    assert train(camera_dataset, out, kind, 4, "--optim.ema_decay", "0.9") == 0
     rows = log_rows(out)
     assert [r["step"] for r in rows] == [1, 2, 3, 4]
     assert all(0.01 - 1e-6 <= r["train/alpha"] <= 5.0 and r["train/ess_frac"] > 0 for r in rows)
@@ -41,21 +56,49 @@ def test_arfm_steps_on_a_lerobot_policy_and_a_checkpoint_lerobot_loads(
     optim = config["optim"]
     assert (optim["weight_decay"], optim["grad_clip"], optim["lr"]) == expected
     assert optim["decay_steps"] == 4
-    ckpt = out / "checkpoints" / "step_00000004"
-    from lerobot.policies.factory import get_policy_class
 
-    from arfm.policies.lerobot.pi0 import TinySizes, tiny_backbone
-    from arfm.train.checkpoint import load_policy
-
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    files = {p.name for p in ckpt.iterdir()}
+    assert {"config.json", "model.safetensors", "policy_preprocessor.json"} <= files
+    assert {"policy_postprocessor.json", "arfm_lerobot.json", "train_config.json"} <= files
+    ours, _ = load_policy(out)  # what arfm eval runs
+    raw, _ = load_policy(out, prefer_ema=False)
+    mine, trained = ours.policy.state_dict(), raw.policy.state_dict()
+    assert any(not torch.equal(mine[k], trained[k]) for k in mine)  # the EMA is not the raw
     record = json.loads((ckpt / "arfm_lerobot.json").read_text())
-    if kind == "pi0":
-        with tiny_backbone("pi0", TinySizes(**record["tiny"])):
-            theirs = get_policy_class(kind).from_pretrained(ckpt)
-    else:
+    # A tiny pi0 only: its backbone sizes (recorded beside) and its tokenizer, made in code.
+    tiny = tiny_backbone(kind, TinySizes(**record["tiny"])) if kind == "pi0" else nullcontext()
+    tokenizer = {"tokenizer_processor": {"tokenizer": local_tokenizer()}} if kind == "pi0" else {}
+    # LeRobot's Meta-World environment as this dataset's: its two 32-px cameras and proprio.
+    env = MetaworldEnv()
+    cams = {cam.rsplit(".", 1)[-1]: cam for cam in ours.config.cameras}
+    env.features = {
+        "action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
+        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(4,)),
+        **{k: PolicyFeature(type=FeatureType.VISUAL, shape=(32, 32, 3)) for k in cams},
+    }
+    env.features_map = {"action": "action", "agent_pos": "observation.state", **cams}
+    with tiny:
         theirs = get_policy_class(kind).from_pretrained(ckpt)
-    ours, _ = load_policy(out)
-    for key, value in theirs.state_dict().items():
-        torch.testing.assert_close(ours.policy.state_dict()[key], value)
+        cfg = PreTrainedConfig.from_pretrained(ckpt)
+        cfg.pretrained_path = ckpt
+        evaluated = make_policy(cfg=cfg, env_cfg=env, rename_map={})
+    for policy in (theirs, evaluated):
+        for key, value in policy.state_dict().items():
+            torch.testing.assert_close(value, mine[key], rtol=0, atol=0)
+    pre, post = make_pre_post_processors(
+        policy_cfg=cfg,
+        pretrained_path=cfg.pretrained_path,
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+            **tokenizer,
+        },
+    )
+    batch = raw_batch(ours, camera_dataset)
+    obs = {k: batch[k] for k in (*ours.config.cameras, "observation.state", "task")}
+    action = post(evaluated.select_action(pre(obs)))
+    assert action.shape == (4, 4) and torch.isfinite(action).all()
 
 
 @pytest.mark.slow
@@ -69,8 +112,10 @@ def test_resume_is_exact(camera_dataset, tmp_path):
     assert train(camera_dataset, tmp_path / "split", "pi0", 4, *fixed, resume=True) == 0
     from safetensors.torch import load_file
 
-    a = load_file(tmp_path / "straight" / "checkpoints" / "step_00000004" / "model.safetensors")
-    b = load_file(tmp_path / "split" / "checkpoints" / "step_00000004" / "model.safetensors")
+    from arfm.train.checkpoint import checkpoint_at
+
+    a = load_file(checkpoint_at(tmp_path / "straight", 4) / "model.safetensors")
+    b = load_file(checkpoint_at(tmp_path / "split", 4) / "model.safetensors")
     for key, value in a.items():
         torch.testing.assert_close(b[key], value, rtol=0, atol=0)
     assert [r["step"] for r in log_rows(tmp_path / "split")] == [1, 2, 3, 4]
@@ -148,6 +193,27 @@ def test_bf16_parameters_and_autocast(camera_dataset, tmp_path, fresh_accelerate
     assert all(torch.isfinite(torch.tensor(r["train/loss"])) for r in log_rows(out))
     from safetensors.torch import load_file
 
-    weights = load_file(out / "checkpoints" / "step_00000002" / "model.safetensors")
+    weights = load_file(out / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors")
     expert = [v for k, v in weights.items() if "gemma_expert" in k and "layers.0.mlp" in k]
     assert expert and all(v.dtype == torch.bfloat16 for v in expert)
+
+
+def test_checkpoint_names_are_lerobots():
+    """The folder and file names lerobot-train uses, and its step numbers: six digits, more past
+    999999 (where LeRobot pads every name of a run to its total's width; arfm, whose --resume
+    may lengthen a run, does not)."""
+    from lerobot.common.train_utils import get_step_identifier
+    from lerobot.utils import constants
+
+    from arfm.train import checkpoint as ckpt_io
+
+    assert ckpt_io.CHECKPOINTS == constants.CHECKPOINTS_DIR
+    assert ckpt_io.LAST == constants.LAST_CHECKPOINT_LINK
+    assert ckpt_io.PRETRAINED == constants.PRETRAINED_MODEL_DIR
+    assert ckpt_io.STATE_DIR == constants.TRAINING_STATE_DIR
+    assert ckpt_io.TRAINING_STEP == constants.TRAINING_STEP
+    for step, total in ((0, 1), (500, 40_000), (999_999, 999_999), (1_000_000, 1_000_000)):
+        assert ckpt_io.step_name(step) == get_step_identifier(step, total)
+        assert ckpt_io.checkpoint_step(ckpt_io.step_name(step)) == step
+    assert get_step_identifier(500, 2_000_000) == "0000500" != ckpt_io.step_name(500)
+    assert ckpt_io.checkpoint_step("0000500") == 500  # such a name still reads

@@ -8,14 +8,21 @@ import torch
 from safetensors.torch import load_file
 
 from arfm.data.labels import LABELS_FILE, dataset_fingerprint, write_labels
-from arfm.train.checkpoint import load_policy, resolve_checkpoint
+from arfm.train.checkpoint import checkpoint_at, load_policy, resolve_checkpoint
 from arfm.train.loop import EpochSampler, Trainer, TrainingError
 from tests.synthetic import make_metaworld_like
 from tests.train.conftest import tiny_config
 
 
 def _weights(out):
+    """The weights of the newest checkpoint's pretrained_model: the EMA's when the run keeps one."""
     return load_file(str(resolve_checkpoint(out) / "model.safetensors"))
+
+
+def _training_weights(out):
+    """The raw weights being trained, which a run that keeps an EMA saves for --resume."""
+    ckpt = resolve_checkpoint(out).parent
+    return load_file(str(ckpt / "training_state" / "training_weights.safetensors"))
 
 
 def _log(out):
@@ -36,12 +43,13 @@ def test_interrupted_and_resumed_run_is_bit_identical(labelled_dataset, tmp_path
     second = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, out=str(resumed)))
     Trainer(second, resume=True, progress=False).fit()
 
-    a, b = _weights(straight), _weights(resumed)
+    a, b = _training_weights(straight), _training_weights(resumed)
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
-    ema_a = load_file(str(resolve_checkpoint(straight) / "ema.safetensors"))
-    ema_b = load_file(str(resolve_checkpoint(resumed) / "ema.safetensors"))
+    ema_a, ema_b = _weights(straight), _weights(resumed)
+    assert ema_a.keys() == ema_b.keys()
     assert all(torch.equal(ema_a[k], ema_b[k]) for k in ema_a)
+    assert any(not torch.equal(ema_a[k], a[k]) for k in a)  # two different sets of weights
     assert [r["step"] for r in _log(resumed)] == list(range(1, 13))
     assert [r["train/loss"] for r in _log(resumed)] == [r["train/loss"] for r in _log(straight)]
 
@@ -249,10 +257,8 @@ def test_frames_decoded_by_batch_train_exactly_like_frames_in_memory(camera_data
     Trainer(pixels(tmp_path / "streamed", 0.0), progress=False).fit()
     from safetensors.torch import load_file
 
-    wa = load_file(str(tmp_path / "held" / "checkpoints" / "step_00000004" / "model.safetensors"))
-    wb = load_file(
-        str(tmp_path / "streamed" / "checkpoints" / "step_00000004" / "model.safetensors")
-    )
+    wa = load_file(str(checkpoint_at(tmp_path / "held", 4) / "model.safetensors"))
+    wb = load_file(str(checkpoint_at(tmp_path / "streamed", 4) / "model.safetensors"))
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
@@ -262,8 +268,7 @@ def test_init_from_starts_from_the_runs_ema_weights_and_refuses_another_architec
     first = tiny_config(labelled_dataset, tmp_path / "a", steps=6)
     first = dataclasses.replace(first, optim=dataclasses.replace(first.optim, ema_decay=0.9))
     Trainer(first, progress=False).fit()
-    ema = load_file(str(resolve_checkpoint(tmp_path / "a") / "ema.safetensors"))
-    raw = _weights(tmp_path / "a")
+    ema, raw = _weights(tmp_path / "a"), _training_weights(tmp_path / "a")
     assert any(not torch.equal(ema[k], raw[k]) for k in ema)  # the two differ
     second = tiny_config(labelled_dataset, tmp_path / "b", steps=6, init_from=str(tmp_path / "a"))
     trainer = Trainer(second, progress=False)

@@ -148,3 +148,16 @@ def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path,
     cfg = tiny_config(labelled_dataset, tmp_path / "b", method="fm", steps=4, save_every=1)
     with pytest.raises(TrainingError, match=r"at step 3.*the checkpoint of step 2 is intact"):
         Trainer(cfg, progress=False).fit()
+
+
+def test_a_log_planted_as_a_link_is_refused_and_its_target_untouched(labelled_dataset, tmp_path):
+    from arfm.cli import main
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "train_log.jsonl").symlink_to(victim)
+    argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", "fm"]
+    assert main([*argv, "--steps", "2", "--out", str(out), "--no_progress"]) == 2
+    assert victim.read_text() == "precious\n"

@@ -2,6 +2,7 @@
 
 import pickle
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import torch
 from arfm.train.checkpoint import (
     checkpoint_step,
     load_training_state,
+    resolve_checkpoint,
     restore_rng,
 )
 
@@ -24,21 +26,38 @@ class _Payload:
         return (open, (self.marker, "w"))
 
 
-def _crafted_checkpoint(root, marker):
-    ckpt = root / "checkpoints" / "step_00000010"
-    ckpt.mkdir(parents=True)
-    (root / "checkpoints" / "last").write_text("step_00000010\n")
+def _crafted_checkpoint(root, marker, old_layout=False):
+    """A run folder whose checkpoint's training state is a pickle that runs code, in today's
+    layout (checkpoints/000010/{pretrained_model,training_state}, last a link) or the earlier
+    one (checkpoints/step_00000010/, last a text file)."""
+    checkpoints = root / "checkpoints"
+    if old_layout:
+        ckpt = state = checkpoints / "step_00000010"
+        state.mkdir(parents=True)
+        (checkpoints / "last").write_text("step_00000010\n")
+    else:
+        ckpt, state = (
+            checkpoints / "000010" / "pretrained_model",
+            checkpoints / "000010" / "training_state",
+        )
+        ckpt.mkdir(parents=True)
+        state.mkdir()
+        (checkpoints / "last").symlink_to("000010")
     (ckpt / "model.safetensors").write_bytes(b"")
-    with open(ckpt / "training_state.pt", "wb") as f:
+    with open(state / "training_state.pt", "wb") as f:
         pickle.dump({"step": 10, "x": _Payload(marker)}, f)
     return ckpt
 
 
-def test_a_crafted_training_state_is_refused_without_running(tmp_path):
+@pytest.mark.parametrize("old_layout", [False, True])
+def test_a_crafted_training_state_is_refused_without_running(tmp_path, old_layout):
     marker = tmp_path / "pwned"
-    ckpt = _crafted_checkpoint(tmp_path / "run", marker)
-    with pytest.raises(ValueError, match="cannot be read safely"):
-        load_training_state(ckpt)
+    ckpt = _crafted_checkpoint(tmp_path / "run", marker, old_layout)
+    assert resolve_checkpoint(tmp_path / "run") == ckpt
+    also = [] if old_layout else [ckpt.parent, tmp_path / "run" / "checkpoints" / "last"]
+    for given in (ckpt, *also):
+        with pytest.raises(ValueError, match="cannot be read safely"):
+            load_training_state(given)
     assert not marker.exists()
 
 
@@ -55,9 +74,39 @@ def test_bench_dry_run_reads_no_checkpoint(tmp_path, capsys):
 
 
 def test_the_step_comes_from_the_folder_name(tmp_path):
-    assert checkpoint_step(tmp_path / "step_00000500") == 500
-    with pytest.raises(ValueError, match="step_NNNNNNNN"):
-        checkpoint_step(tmp_path / "pretrained_model")
+    for name in ("000500", "000500/pretrained_model", "000500/training_state", "step_00000500"):
+        assert checkpoint_step(tmp_path / name) == 500
+    assert checkpoint_step(tmp_path / "1234567") == 1234567  # past six digits, as LeRobot's
+    (tmp_path / "last").symlink_to("000500")  # nothing behind it: the link alone is read
+    assert checkpoint_step(tmp_path / "last") == checkpoint_step(tmp_path / "last/pretrained_model")
+    for name in ("pretrained_model", "run", "step_", "0x10", "٣"):
+        with pytest.raises(ValueError, match="checkpoints/NNNNNN/pretrained_model"):
+            checkpoint_step(tmp_path / name)
+
+
+@pytest.mark.parametrize("target", ["../../elsewhere", str(Path("/tmp")), "..", "a/../../b"])
+@pytest.mark.parametrize("kind", ["link", "text file"])
+def test_a_last_that_leaves_the_run_is_never_followed(labelled_dataset, tmp_path, target, kind):
+    """A ``last`` (a link, or the earlier layout's text file) naming anything but a checkpoint
+    beside it is refused by every reader and by --resume, whatever it names."""
+    from arfm.train.loop import Trainer, TrainingError
+    from tests.train.conftest import tiny_config
+
+    outside = tmp_path / "elsewhere" / "pretrained_model"
+    outside.mkdir(parents=True)
+    (outside / "model.safetensors").write_bytes(b"")
+    run = tmp_path / "a" / "run"
+    last = run / "checkpoints" / "last"
+    last.parent.mkdir(parents=True)
+    last.symlink_to(target) if kind == "link" else last.write_text(target + "\n")
+    for given in (run, run / "checkpoints"):
+        with pytest.raises(ValueError, match="not to a checkpoint beside it"):
+            resolve_checkpoint(given)
+    if kind == "link":
+        with pytest.raises(ValueError, match="not to a checkpoint beside it"):
+            checkpoint_step(last)
+    with pytest.raises(TrainingError, match=r"--resume: .*not to a checkpoint beside it"):
+        Trainer(tiny_config(labelled_dataset, run, method="fm"), resume=True, progress=False)
 
 
 def test_rng_states_round_trip_in_the_safe_format_and_the_old_one(tmp_path):

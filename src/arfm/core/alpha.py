@@ -78,6 +78,13 @@ class AlphaSolverConfig:
             raise ValueError(f"tol must be >= 0, got {self.tol}")
 
 
+#: The solver's defaults for LeRobot's pi0 / pi05 / smolvla on every route (arfm train
+#: --policy.type lerobot:*, the lerobot-train plugin, arfm lerobot-plugin): lam auto, since on
+#: their per-sample losses the paper's 5e-4 keeps alpha* at alpha_min, where the weights are
+#: uniform and ARFM trains as plain flow matching. pi0_mini's presets keep their calibrated lam.
+LEROBOT_SOLVER = AlphaSolverConfig(lam=LAM_AUTO)
+
+
 class AlphaSolution(NamedTuple):
     """alpha* and the batch statistics it was computed from (all 0-dim tensors)."""
 

@@ -35,7 +35,7 @@ class EvalOptions:
     reference: Literal[POLICIES] | None = None
     """A reference policy to evaluate: the scripted expert, or random (or give --checkpoint); --policy is the earlier spelling."""
     checkpoint: str | None = None
-    """A trained policy: a checkpoint folder, or the --out folder of `arfm train` (pi0_mini, reinbot, lerobot:pi0|pi05|smolvla)."""
+    """A trained policy (pi0_mini, reinbot, lerobot:pi0|pi05|smolvla): the --out folder of `arfm train` (its newest checkpoint), a checkpoint folder (OUT/checkpoints/NNNNNN) or its pretrained_model; also a lerobot-train run or checkpoint."""
     device: str = "auto"
     """Torch device of a learned policy (auto: cuda when there is one, else cpu)."""
     noise: tuple[float, ...] = (0.0,)

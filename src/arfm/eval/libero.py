@@ -5,7 +5,7 @@ LIBERO is not part of arfm's dependencies: it needs ``pip install "lerobot[liber
 (robosuite 1.4, mujoco 3.x, the LIBERO package) and downloads its scene assets from the
 Hugging Face hub on first use. :func:`check_libero` says so when they are missing.
 
-    results = evaluate_libero("runs/pi0-arfm/checkpoints/last-dir", suite="libero_10",
+    results = evaluate_libero("runs/pi0-arfm", suite="libero_10",
                               n_episodes=50, noise_std=0.2, seed=1000)
 
 The policy is a LeRobot pretrained folder (what ``arfm train --policy.type lerobot:...`` and
@@ -113,12 +113,9 @@ def evaluate_libero(
     from lerobot.scripts.lerobot_eval import eval_policy_all
 
     from arfm.policies.lerobot import load
+    from arfm.train.checkpoint import resolve_checkpoint
 
-    checkpoint = Path(checkpoint)
-    if not (checkpoint / "config.json").is_file():  # an `arfm train` run folder: its newest
-        from arfm.train.checkpoint import resolve_checkpoint
-
-        checkpoint = resolve_checkpoint(checkpoint)
+    checkpoint = resolve_checkpoint(checkpoint)  # a run folder: its newest checkpoint's policy
     adapter = load(checkpoint, device=device)
     policy = adapter.policy.eval()
     env_cfg = LiberoEnv(task=suite)

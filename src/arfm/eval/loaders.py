@@ -30,8 +30,8 @@ def torch_device(name: str) -> str:
 
 
 def load_checkpoint(checkpoint: str | Path, *, device: str = "cpu", seed: int = 0) -> LoadedPolicy:
-    """The evaluation policy stored at ``checkpoint`` (a checkpoint folder, or a run's output
-    folder for its newest checkpoint) — pi0_mini, its ReinboT variant or a LeRobot pi0 / pi05 /
+    """The evaluation policy stored at ``checkpoint`` (a checkpoint folder, its
+    ``pretrained_model``, or a run's output folder for its newest checkpoint) — pi0_mini, its ReinboT variant or a LeRobot pi0 / pi05 /
     smolvla, as the folder says; also a LeRobot pretrained folder from elsewhere (then --suite is
     needed) — through :class:`arfm.eval.learned.FlowPolicyAdapter`; ``seed`` seeds its sampling
     noise."""

@@ -1,30 +1,49 @@
-"""Checkpoints: written atomically, resumed exactly, loaded for evaluation.
+"""Checkpoints: written atomically in LeRobot's layout, resumed exactly, loaded for evaluation.
 
     OUT/train_config.json                   the run's configuration
     OUT/train_log.jsonl                     one line per logged step
-    OUT/checkpoints/step_00000500/
-        config.json, model.safetensors      the policy (its save_pretrained; config.json names
-                                            its type, which load_policy dispatches on)
-        ema.safetensors                     EMA weights, when the run keeps them
-        train_config.json                   the run's configuration again (self-contained)
-        training_state.pt                   optimiser state, step, RNG states, the objective's
+    OUT/checkpoints/000500/                 one per saved step, named f"{step:06d}" as lerobot-train
+        pretrained_model/                   names them (a step above 999999 takes more digits)
+            config.json, model.safetensors  the policy (its save_pretrained; config.json names its
+                                            type, which load_policy dispatches on); LeRobot
+                                            policies add their processors and arfm_lerobot.json
+            train_config.json               the run's configuration again (self-contained)
+        training_state/
+            training_state.pt               optimiser state, step, RNG states, the objective's
                                             running state (lam auto), the dataset's fingerprint,
                                             the CPU thread count
-    OUT/checkpoints/last                    the name of the newest complete checkpoint
+            training_step.json              the step, under LeRobot's name for it
+            training_weights.safetensors    the weights being trained, when the run keeps an EMA
+    OUT/checkpoints/last -> 000500          a relative symbolic link to the newest complete one
 
-A checkpoint is written into a temporary folder and renamed into place, and ``last`` is replaced
-atomically after it: an interruption leaves the previous checkpoint intact and ``last`` pointing
-to a complete one.
+**Which weights ``pretrained_model`` holds.** The weights arfm evaluates with: with
+``--optim.ema_decay`` those are the EMA weights, so ``model.safetensors`` holds the EMA and any
+LeRobot loader (``PI0Policy.from_pretrained``, ``lerobot-eval --policy.path``) gets what ``arfm
+eval`` measures; the raw weights, which the optimiser state belongs to, are kept for ``--resume``
+in ``training_state/training_weights.safetensors``. Without an EMA there is one set of weights
+and no second file.
+
+A checkpoint is written into a hidden temporary folder and renamed into place; ``last`` is then
+replaced atomically (a new link under a temporary name renamed onto it): an interruption leaves
+the previous checkpoint intact and ``last`` pointing to a complete one. Readers accept only a
+``last`` that names a folder inside the same ``checkpoints`` folder, and resolve it once, so a
+run that saves meanwhile cannot mix two checkpoints under a reader.
 
 Loading runs no code from the files: weights are safetensors, and ``training_state.pt`` holds
 tensors, numbers, strings and containers only, read with ``torch.load(weights_only=True)``
 (files of earlier versions, which stored numpy's RNG state as an array, are read with numpy's
 array reconstruction allowlisted, nothing else). The step of a checkpoint is its folder's name,
 so planning (``arfm bench --dry_run``) reads no checkpoint file at all.
+
+**The earlier layout** (``checkpoints/step_00000500/`` holding the weights, ``ema.safetensors``
+and ``training_state.pt`` side by side, ``last`` a text file naming it) is still read for
+evaluation and for ``--run.init_from`` (its EMA weights, as before); ``--resume`` of such a run is
+refused with what to do (train it again in a new ``--out``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -39,11 +58,29 @@ from arfm.io import atomic_write_text
 from arfm.train.config import TrainConfig
 from arfm.train.policy import load_pretrained
 
+# LeRobot's names (lerobot.utils.constants; a test checks that they agree).
 CHECKPOINTS = "checkpoints"
-CONFIG_FILE = "train_config.json"
 LAST = "last"
+PRETRAINED = "pretrained_model"
+STATE_DIR = "training_state"
+TRAINING_STEP = "training_step.json"
+# arfm's own.
+CONFIG_FILE = "train_config.json"
 TRAINING_STATE = "training_state.pt"
-STEP_PREFIX = "step_"
+TRAINING_WEIGHTS = "training_weights.safetensors"
+WEIGHTS = "model.safetensors"
+# The earlier layout.
+OLD_PREFIX = "step_"
+OLD_EMA = "ema.safetensors"
+
+
+class OldLayoutError(ValueError):
+    """A run folder written in the earlier checkpoint layout, which --resume does not continue."""
+
+
+def step_name(step: int) -> str:
+    """The folder name of the checkpoint of ``step``, as lerobot-train writes it."""
+    return f"{step:06d}"
 
 
 def save_config(path: Path, config: TrainConfig) -> None:
@@ -52,6 +89,18 @@ def save_config(path: Path, config: TrainConfig) -> None:
 
 def load_config(path: Path) -> TrainConfig:
     return cfg_io.from_dict(TrainConfig, json.loads(Path(path).read_text()))
+
+
+@contextlib.contextmanager
+def _holding(module: torch.nn.Module, state: dict[str, torch.Tensor]):
+    """While active, ``module`` holds the weights ``state``; its own come back afterwards,
+    bit for bit, in the same tensors (the optimiser keeps pointing at them)."""
+    own = {k: v.detach().to("cpu", copy=True) for k, v in module.state_dict().items()}
+    module.load_state_dict(state)
+    try:
+        yield
+    finally:
+        module.load_state_dict(own)
 
 
 def save_checkpoint(
@@ -65,23 +114,25 @@ def save_checkpoint(
     dataset_fingerprint: str | None = None,
     threads: int | None = None,
 ) -> Path:
-    """Write OUT/checkpoints/step_<step> atomically and point ``last`` at it."""
-    from safetensors.torch import save_file
+    """Write OUT/checkpoints/<step> atomically and point ``last`` at it; returns its folder."""
+    from safetensors.torch import save_model
 
     root = Path(out) / CHECKPOINTS
     root.mkdir(parents=True, exist_ok=True)
-    name = f"{STEP_PREFIX}{step:08d}"
+    name = step_name(step)
     final = root / name
     tmp = root / f".{name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
-    policy.save_pretrained(tmp)
-    if ema_state is not None:
-        save_file(
-            {k: v.detach().cpu().contiguous() for k, v in ema_state.items()},
-            str(tmp / "ema.safetensors"),
-        )
-    save_config(tmp / CONFIG_FILE, config)
+    state_dir = tmp / STATE_DIR
+    state_dir.mkdir(parents=True)
+    if ema_state is None:
+        policy.save_pretrained(tmp / PRETRAINED)
+    else:
+        save_model(policy, str(state_dir / TRAINING_WEIGHTS))
+        with _holding(policy, ema_state):
+            policy.save_pretrained(tmp / PRETRAINED)
+    save_config(tmp / PRETRAINED / CONFIG_FILE, config)
     extra = {} if objective_state is None else {"objective": objective_state}
     if dataset_fingerprint is not None:  # lets a moved copy of the dataset resume the run
         extra["dataset_fingerprint"] = dataset_fingerprint
@@ -98,8 +149,9 @@ def save_checkpoint(
                 "python": random.getstate(),
             },
         },
-        tmp / TRAINING_STATE,
+        state_dir / TRAINING_STATE,
     )
+    (state_dir / TRAINING_STEP).write_text(json.dumps({"step": step}, indent=4) + "\n")
     if final.exists():
         old = root / f".{name}.old-{os.getpid()}"
         os.replace(final, old)
@@ -107,40 +159,150 @@ def save_checkpoint(
         shutil.rmtree(old)
     else:
         os.replace(tmp, final)
-    atomic_write_text(root / LAST, name + "\n")
+    _point_last(root, name)
     return final
 
 
+def _point_last(root: Path, name: str) -> None:
+    """Make ``root/last`` a relative link to ``name``, replacing the old one in one rename."""
+    tmp = root / f".{LAST}.tmp-{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    os.symlink(name, tmp)
+    os.replace(tmp, root / LAST)
+
+
+def has_last(root: Path) -> bool:
+    """Whether ``root`` (a ``checkpoints`` folder) has a ``last`` entry, even a broken one."""
+    return os.path.lexists(Path(root) / LAST)
+
+
+def _follow_last(root: Path) -> Path | None:
+    """The checkpoint folder ``root/last`` names (a link, or the earlier text file), or None
+    without one; ValueError when it names anything but a folder beside it."""
+    last = root / LAST
+    if last.is_symlink():
+        target = os.readlink(last)
+    elif last.is_file():
+        target = last.read_text().strip()
+    else:
+        return None
+    seps = {os.sep, os.altsep} - {None}
+    if not target or target in (".", "..") or any(s in target for s in seps):
+        raise ValueError(
+            f"{last} points to {target!r}, not to a checkpoint beside it: arfm reads only "
+            f"checkpoints inside the run ({root}); remove the link and point it to one of them"
+        )
+    return root / target
+
+
+def _without_last(path: Path) -> Path:
+    """``path`` with a ``checkpoints/last`` link in its last two parts replaced by the folder it
+    names, so that what is read stays one checkpoint while a run saves the next one."""
+    if path.name == LAST and path.is_symlink():
+        return _follow_last(path.parent) or path
+    if path.parent.name == LAST and path.parent.is_symlink():
+        target = _follow_last(path.parent.parent)
+        return target / path.name if target is not None else path
+    return path
+
+
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint folder from itself, a run's OUT folder, or OUT/checkpoints (newest one)."""
-    path = Path(path)
-    if (path / "model.safetensors").is_file():
-        return path
+    """The folder a checkpoint's policy loads from (its ``pretrained_model``), given that folder,
+    a checkpoint folder (``checkpoints/NNNNNN``), a run's OUT folder or its ``checkpoints``
+    folder (the newest checkpoint, ``last``); also a plain pretrained folder, a lerobot-train run
+    and checkpoints of the earlier layout."""
+    path = _without_last(Path(path))
+    for folder in (path, path / PRETRAINED):
+        if (folder / WEIGHTS).is_file():
+            return folder
     for root in (path / CHECKPOINTS, path):
-        last = root / LAST
-        if last.is_file():
-            ckpt = root / last.read_text().strip()
-            if (ckpt / "model.safetensors").is_file():
-                return ckpt
+        ckpt = _follow_last(root)
+        if ckpt is None:
+            continue
+        for folder in (ckpt / PRETRAINED, ckpt):
+            if (folder / WEIGHTS).is_file():
+                return folder
+        raise FileNotFoundError(f"{root / LAST} names {ckpt.name}, which holds no {WEIGHTS}")
     raise FileNotFoundError(
-        f"no checkpoint at {path}: expected a folder with model.safetensors, or a run folder "
-        f"with {CHECKPOINTS}/{LAST} (train with `arfm train --out {path}` first)"
+        f"no checkpoint at {path}: expected a folder with {WEIGHTS} (a checkpoint's "
+        f"{PRETRAINED}), a checkpoint folder, or a run folder with {CHECKPOINTS}/{LAST} (train "
+        f"with `arfm train --out {path}` first)"
     )
+
+
+def checkpoint_at(run: str | Path, step: int) -> Path:
+    """The pretrained folder of the checkpoint of ``step`` in the run folder ``run`` (either
+    layout); FileNotFoundError when the run saved none at that step."""
+    root = Path(run) / CHECKPOINTS
+    for folder in (root / step_name(step) / PRETRAINED, root / f"{OLD_PREFIX}{step:08d}"):
+        if (folder / WEIGHTS).is_file():
+            return folder
+    raise FileNotFoundError(f"{run} holds no checkpoint of step {step} (in {root})")
+
+
+def is_old_layout(ckpt: Path) -> bool:
+    """Whether the pretrained folder ``ckpt`` is a checkpoint of the earlier layout."""
+    return (Path(ckpt) / TRAINING_STATE).is_file() or Path(ckpt).name.startswith(OLD_PREFIX)
+
+
+def checkpoint_step(ckpt: str | Path) -> int:
+    """The step of a checkpoint from its folder's name, given the checkpoint folder
+    (``000500``), its ``pretrained_model`` or ``training_state``, ``last``, or a folder of the
+    earlier layout (``step_00000500``); no file is read."""
+    path = Path(ckpt)
+    if path.name in (PRETRAINED, STATE_DIR):
+        path = path.parent
+    path = _without_last(path)
+    digits = path.name.removeprefix(OLD_PREFIX)
+    if not (digits.isascii() and digits.isdigit()):
+        raise ValueError(
+            f"{ckpt} is not a checkpoint folder of arfm train or lerobot-train "
+            f"({CHECKPOINTS}/NNNNNN/{PRETRAINED})"
+        )
+    return int(digits)
+
+
+def _state_dir(ckpt: Path) -> Path:
+    """The folder holding the training state of a checkpoint (either layout), given its
+    pretrained folder or the checkpoint folder."""
+    ckpt = Path(ckpt)
+    if (ckpt / TRAINING_STATE).is_file():  # the earlier layout: beside the weights
+        return ckpt
+    if ckpt.name == PRETRAINED:
+        ckpt = ckpt.parent
+    return ckpt / STATE_DIR
 
 
 def load_policy(
     path: str | Path, device: str | torch.device = "cpu", prefer_ema: bool = True
 ) -> tuple[torch.nn.Module, TrainConfig | None]:
-    """The trained policy (EMA weights when the run kept them) and its run configuration; the
-    policy's class is the one its ``config.json`` names (pi0_mini, reinbot, a LeRobot policy).
-    The configuration is None for a LeRobot folder that ``arfm train`` did not write."""
-    from safetensors.torch import load_file
-
+    """The trained policy and its run configuration; the policy's class is the one its
+    ``config.json`` names (pi0_mini, reinbot, a LeRobot policy). Its weights are the EMA's when
+    the run kept one (``prefer_ema``; False: the raw weights being trained). The configuration is
+    None for a LeRobot folder that ``arfm train`` did not write."""
     ckpt = resolve_checkpoint(path)
     policy = load_pretrained(ckpt, device=device)
-    if prefer_ema and (ckpt / "ema.safetensors").is_file():
-        policy.load_state_dict(load_file(str(ckpt / "ema.safetensors")))
+    if (ckpt / OLD_EMA).is_file():  # the earlier layout kept the raw weights as the model's
+        if prefer_ema:
+            from safetensors.torch import load_file
+
+            policy.load_state_dict(load_file(str(ckpt / OLD_EMA)))
+    elif not prefer_ema and (_state_dir(ckpt) / TRAINING_WEIGHTS).is_file():
+        load_training_weights(policy, ckpt)
     return policy.to(device).eval(), _run_config(ckpt / CONFIG_FILE)
+
+
+def load_training_weights(policy: torch.nn.Module, ckpt: Path) -> None:
+    """Load the raw weights of a run that keeps an EMA into ``policy`` (in place)."""
+    from safetensors.torch import load_model
+
+    path = _state_dir(ckpt) / TRAINING_WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} is missing: the run keeps an EMA, and its checkpoints keep the weights being "
+            "trained there"
+        )
+    load_model(policy, str(path), device=str(next(policy.parameters()).device))
 
 
 def _run_config(path: Path) -> TrainConfig | None:
@@ -154,19 +316,16 @@ def _run_config(path: Path) -> TrainConfig | None:
     return cfg_io.from_dict(TrainConfig, payload)
 
 
-def checkpoint_step(ckpt: Path) -> int:
-    """The step of a checkpoint folder, from its name (``step_00000500`` -> 500); no file is read."""
-    name = Path(ckpt).name
-    digits = name.removeprefix(STEP_PREFIX)
-    if not name.startswith(STEP_PREFIX) or not digits.isdigit():
-        raise ValueError(f"{ckpt} is not a checkpoint folder of arfm train (step_NNNNNNNN)")
-    return int(digits)
-
-
 def load_training_state(ckpt: Path) -> dict:
-    """Optimiser state, step, RNG states (and the objective's state) of a checkpoint, loaded
-    without executing anything from the file (see the module docstring)."""
-    path = Path(ckpt) / TRAINING_STATE
+    """Optimiser state, step, RNG states (and the objective's state) of a checkpoint (its
+    pretrained folder or the checkpoint folder), loaded without executing anything from the
+    file (see the module docstring)."""
+    path = _state_dir(ckpt) / TRAINING_STATE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} is missing: {ckpt} holds weights only (it can be evaluated or fine-tuned "
+            "from, not resumed)"
+        )
     try:
         return torch.load(path, weights_only=True)
     except Exception as err:

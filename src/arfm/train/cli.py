@@ -9,7 +9,7 @@ from pathlib import Path
 
 from arfm import config as cfg_io
 from arfm.train.config import METHODS, MOVED_OBJECTIVE_FIELDS, TrainConfig
-from arfm.train.presets import PRESETS, get_preset
+from arfm.train.presets import DEFAULT_PRESETS, PRESETS, default_preset, for_lerobot, get_preset
 
 #: Short options for the fields set most often: --steps is --run.steps, and so on.
 SHORTCUTS = {
@@ -24,6 +24,8 @@ SHORTCUTS = {
     "lam": "objective.solver.lam",
     "policy.path": "lerobot.path",
 }
+#: Further spellings of a shortcut: LeRobot's (lerobot-train --dataset.root DIR).
+SPELLINGS = {"dataset": ("--dataset.root",)}
 POLICIES = ("pi0_mini", "lerobot:pi0", "lerobot:pi05", "lerobot:smolvla")
 
 
@@ -36,7 +38,13 @@ def policy_kind(value: str) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
-    parser.add_argument("--preset", default="demo", help=f"run preset: {', '.join(PRESETS)}")
+    by_policy = (
+        f"{DEFAULT_PRESETS['lerobot']} for a LeRobot policy, {DEFAULT_PRESETS['pi0_mini']} else"
+    )
+    parser.add_argument(  # no default here: it depends on --policy.type (preset_name)
+        "--preset", default=argparse.SUPPRESS,
+        help=f"run preset: {', '.join(PRESETS)} (default: {by_policy})",
+    )  # fmt: skip
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     parser.add_argument("--no_progress", action="store_true", help="no progress bar")
     short = parser.add_argument_group("common options (shortcuts of the dotted ones below)")
@@ -45,17 +53,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=argparse.SUPPRESS, metavar="|".join(POLICIES),
         help="the policy to train, as lerobot-train's --policy.type: pi0_mini (built in; "
         "--method reinbot: its ReinboT variant; its options are --policy.*) or a LeRobot policy "
-        "(with --policy.path DIR for a pretrained folder, or --lerobot.tiny true for a tiny "
-        "offline one); default pi0_mini. --policy is the earlier spelling",
+        "(with --policy.path DIR or a cached hub id for a pretrained one, or --lerobot.tiny true "
+        "for a tiny offline one); default pi0_mini. --policy is the earlier spelling",
     )  # fmt: skip
     helps = {name: doc for name, _, doc in cfg_io.iter_leaves(TrainConfig)}
     parsers = {name: cfg_io.leaf_parser(tp) for name, tp, _ in cfg_io.iter_leaves(TrainConfig)}
     for short_name, dotted in SHORTCUTS.items():
         parse, metavar = parsers[dotted]
         short.add_argument(
-            f"--{short_name}", f"--{dotted}", dest=dotted, type=parse, metavar=metavar,
-            default=argparse.SUPPRESS, help=helps[dotted].replace("%", "%%"),
+            f"--{short_name}", *SPELLINGS.get(short_name, ()), f"--{dotted}", dest=dotted,
+            type=parse, metavar=metavar, default=argparse.SUPPRESS,
+            help=helps[dotted].replace("%", "%%"),
         )  # fmt: skip
+    short.add_argument(
+        "--dataset.repo_id", dest="dataset_repo_id", default=argparse.SUPPRESS, metavar="ID",
+        help="a LeRobot dataset by its hub id, as lerobot-train names it, found offline in "
+        "$HF_LEROBOT_HOME/ID or a hub cache (never downloaded; fetch it first with `hf download "
+        "ID --repo-type dataset --local-dir $HF_LEROBOT_HOME/ID`); --dataset.root DIR, when "
+        "given too, is its folder",
+    )  # fmt: skip
     full = parser.add_argument_group("all options of the run (defaults come from the preset)")
     cfg_io.add_arguments(
         full,
@@ -68,12 +84,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def preset_name(args: argparse.Namespace) -> str:
+    """--preset, or the default for the policy it names (--policy.type)."""
+    return getattr(args, "preset", None) or default_preset(getattr(args, "lerobot.kind", ""))
+
+
 def build_config(args: argparse.Namespace) -> TrainConfig:
-    """The preset with the options applied; a LeRobot policy first takes LeRobot's optimiser
-    and schedule preset for it (--lerobot.optimizer_preset), which the options then override.
+    """The preset with the options applied; a LeRobot policy first takes LeRobot's lambda (auto)
+    and LeRobot's optimiser and schedule preset for it (--lerobot.optimizer_preset), which the
+    options then override.
     The preset's schedule is fitted to the run's length, the length it started with on --resume."""
+    args = argparse.Namespace(**{**vars(args), "preset": preset_name(args)})
     preset = get_preset(args.preset)
+    repo_id = getattr(args, "dataset_repo_id", None)
+    if repo_id and not hasattr(args, "data.dataset"):  # --dataset.root names the folder itself
+        from arfm.hub import resolve_dataset
+
+        args = argparse.Namespace(**vars(args), **{"data.dataset": str(resolve_dataset(repo_id))})
     config = cfg_io.apply_arguments(preset, args)
+    if config.lerobot.kind:  # LeRobot's lambda, whatever the preset (options override it)
+        preset = for_lerobot(preset)
+        config = cfg_io.apply_arguments(preset, args)
     if config.lerobot.kind and config.lerobot.optimizer_preset:
         from arfm.policies.lerobot.factory import optimizer_preset
         from arfm.train.checkpoint import CONFIG_FILE, load_config
@@ -90,15 +121,18 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    from arfm.io import SymlinkRefused
     from arfm.train.loop import Trainer, TrainingError
 
     try:
         config = build_config(args)
         if config.objective.method not in METHODS:
             raise ValueError(f"--method must be one of {METHODS}")
+        how = "--preset" if hasattr(args, "preset") else f"the default for {config.policy_name}"
+        print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
         trainer = Trainer(config, resume=args.resume, progress=not args.no_progress)
         out = trainer.fit()
-    except (TrainingError, ValueError, FileNotFoundError) as err:
+    except (TrainingError, ValueError, FileNotFoundError, SymlinkRefused) as err:
         print(f"arfm train: error: {err}", file=sys.stderr)
         return 2
     print(f"done: checkpoints and train_log.jsonl in {out}")

@@ -18,6 +18,7 @@ from arfm.objectives.rwr import RWRConfig
 from arfm.policies.lerobot.config import LeRobotConfig
 from arfm.policies.pi0_mini import Pi0MiniConfig
 from arfm.policies.reinbot import ReinboTConfig
+from arfm.train.tracking import WandbConfig
 
 Method = Literal[METHOD_NAMES]  # the registry's names (arfm.objectives.registry)
 METHODS: tuple[str, ...] = METHOD_NAMES
@@ -28,7 +29,7 @@ class DataConfig:
     """What to train on."""
 
     dataset: str = ""
-    """Root folder of the LeRobotDataset v3.0 (labelled with `arfm label` for rwr/arfm/reinbot)."""
+    """Root folder of the LeRobotDataset v3.0 (labelled with `arfm label` for rwr/arfm/reinbot); --dataset.root is LeRobot's spelling, and --dataset.repo_id ID finds a downloaded one offline."""
     tasks: tuple[str, ...] = ()
     """Train on these tasks only (instructions or task indices, comma-separated; empty = all)."""
     episodes_per_task: int | None = None
@@ -155,7 +156,7 @@ class RunConfig:
     out: str = ""
     """Output folder (logs, checkpoints); default runs/<preset>-<method>-seed<seed>."""
     init_from: str = ""
-    """Start from the weights of this pi0_mini run (its folder, or one of its checkpoints; its EMA weights where it kept them, the ones it is evaluated with) instead of a fresh initialisation: fine-tuning, as a continual-learning stage does; the optimiser, schedule and EMA start afresh, the normalisation statistics are this dataset's (as LeRobot's fine-tuning does). Empty: from scratch."""
+    """Start from the weights of this pi0_mini run (its folder, one of its checkpoints or a checkpoint's pretrained_model; its EMA weights where it kept them, the ones it is evaluated with) instead of a fresh initialisation: fine-tuning, as a continual-learning stage does; the optimiser, schedule and EMA start afresh, the normalisation statistics are this dataset's (as LeRobot's fine-tuning does). Empty: from scratch."""
     save_every: int = 500
     """Write a checkpoint every this many steps (and at the end)."""
     log_every: int = 1
@@ -165,7 +166,7 @@ class RunConfig:
     mixed_precision: Literal["auto", "no", "bf16"] = "auto"
     """bf16 autocast: auto = on a GPU only."""
     tensorboard: bool = False
-    """Also write TensorBoard event files (needs the tensorboard package)."""
+    """Also write TensorBoard event files to OUT/tensorboard (needs the tensorboard package: pip install tensorboard)."""
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -194,6 +195,8 @@ class TrainConfig:
     """Training objective."""
     run: RunConfig = field(default_factory=RunConfig)
     """Length, seed, outputs."""
+    wandb: WandbConfig = field(default_factory=WandbConfig)
+    """Weights & Biases logging (lerobot-train's --wandb.* options)."""
 
     def __post_init__(self) -> None:
         spec = get_method(self.objective.method)

@@ -35,10 +35,12 @@ from arfm import config as cfg_io
 from arfm.core.flow import sample_time
 from arfm.core.reduce import weighted_loss
 from arfm.data.chunks import FrameStore, Selection
+from arfm.io import open_text_nofollow
 from arfm.locks import LOCK_FILE, OutputBusyError, OutputLock
 from arfm.objectives.base import objective_state
 from arfm.threads import configure_threads
 from arfm.train import checkpoint as ckpt_io
+from arfm.train import diagnostics, tracking
 from arfm.train.augment import augment, draw_factors
 from arfm.train.config import TrainConfig
 from arfm.train.optim import EMA, build_optimizer, learning_rate, set_learning_rate
@@ -68,10 +70,38 @@ def step_generator(seed: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed * SEED_STRIDE + step)
 
 
+def _absolute(path: str) -> str:
+    return os.path.abspath(os.path.expanduser(path)) if path else path
+
+
+def resolve_paths(config: TrainConfig) -> TrainConfig:
+    """The configuration with the paths it reads absolute, and ``--policy.path`` resolved to the
+    pretrained folder it names (a hub id to its cached snapshot, a run to its newest checkpoint):
+    what train_config.json records, so the record says what was read from wherever it is read."""
+    lerobot = config.lerobot
+    if lerobot.path:
+        from arfm.policies.lerobot.factory import pretrained_folder
+
+        lerobot = dataclasses.replace(lerobot, path=str(pretrained_folder(lerobot.path)))
+    if lerobot.tokenizer and Path(lerobot.tokenizer).expanduser().is_dir():  # else a hub id
+        lerobot = dataclasses.replace(lerobot, tokenizer=_absolute(lerobot.tokenizer))
+    return dataclasses.replace(
+        config,
+        lerobot=lerobot,
+        data=dataclasses.replace(config.data, dataset=_absolute(config.data.dataset)),
+        run=dataclasses.replace(
+            config.run, out=_absolute(config.run.out), init_from=_absolute(config.run.init_from)
+        ),
+    )
+
+
 def check_dataset(config: TrainConfig) -> Path:
     root = Path(config.data.dataset)
     if not config.data.dataset:
-        raise TrainingError("no dataset: pass --dataset DIR (a LeRobotDataset v3.0 root)")
+        raise TrainingError(
+            "no dataset: pass --dataset.root DIR (a LeRobotDataset v3.0 root; --dataset DIR for "
+            "short), or --dataset.repo_id ID of one downloaded before"
+        )
     if not (root / "meta" / "info.json").is_file():
         raise TrainingError(f"{root} is not a LeRobotDataset root (no meta/info.json)")
     from arfm.data.episodes import DatasetError, open_dataset
@@ -129,6 +159,10 @@ class Trainer:
     """One training run. ``fit()`` trains to ``config.run.steps`` and returns the output folder."""
 
     def __init__(self, config: TrainConfig, resume: bool = False, progress: bool = True):
+        try:
+            config = resolve_paths(config)
+        except FileNotFoundError as err:
+            raise TrainingError(f"cannot build the policy: {err}") from None
         self.out = Path(config.run.out) if config.run.out else default_out(config)
         if self.out.exists() and not self.out.is_dir():
             raise TrainingError(f"--out {self.out} is a file: give a folder for the run")
@@ -149,10 +183,14 @@ class Trainer:
     def _setup(self, config: TrainConfig, resume: bool) -> None:
         from accelerate import Accelerator
 
+        try:
+            tracking.check(config.run.tensorboard, config.wandb)
+        except tracking.MissingPackage as err:
+            raise TrainingError(str(err)) from None
         resume_ckpt, resume_state = None, {}
         if resume:  # the checkpoint's training state is read once, here
             resume_ckpt, resume_state, config = self._resume_config(config)
-        elif (self.out / ckpt_io.CHECKPOINTS / ckpt_io.LAST).exists():
+        elif ckpt_io.has_last(self.out / ckpt_io.CHECKPOINTS):
             raise TrainingError(
                 f"{self.out} already holds a run: pass --resume to continue it, or choose "
                 "another --out"
@@ -243,8 +281,21 @@ class Trainer:
         saved_path = self.out / ckpt_io.CONFIG_FILE
         try:
             ckpt = ckpt_io.resolve_checkpoint(self.out)
-        except FileNotFoundError as err:
+        except (FileNotFoundError, ValueError) as err:
             raise TrainingError(f"--resume: {err}") from err
+        if ckpt_io.is_old_layout(ckpt):
+            raise TrainingError(
+                f"--resume: {self.out} holds checkpoints of arfm's earlier layout ({ckpt.name}), "
+                f"which --resume does not continue (checkpoints are now {ckpt_io.CHECKPOINTS}/"
+                f"NNNNNN/{{{ckpt_io.PRETRAINED},{ckpt_io.STATE_DIR}}}, LeRobot's layout): train "
+                f"the run again in a new --out; its checkpoints still load for `arfm eval "
+                f"--checkpoint {self.out}` and --run.init_from"
+            )
+        if not saved_path.is_file():
+            raise TrainingError(
+                f"--resume: {self.out} has no {ckpt_io.CONFIG_FILE}: it is not a run folder of "
+                "arfm train"
+            )
         saved = ckpt_io.load_config(saved_path)
         state = ckpt_io.load_training_state(ckpt)
         at = ckpt_io.checkpoint_step(ckpt)
@@ -253,12 +304,14 @@ class Trainer:
                 f"--resume: the run in {self.out} is at step {at} already; --steps "
                 f"{config.run.steps} is below it (pass --steps {at} or more to go on)"
             )
-        # Only the length of the run may change on resume; anything else would not be "exact".
-        # The folder may have moved (run.out), and the dataset too if it holds the same data.
+        # Only the length of the run (and where its metrics go besides train_log.jsonl) may
+        # change on resume; anything else would not be "exact". The folder may have moved
+        # (run.out), and the dataset too if it holds the same data.
         run = dataclasses.replace(
-            config.run, steps=saved.run.steps, out=saved.run.out, threads=saved.run.threads
-        )
-        mine = dataclasses.replace(config, run=run)
+            config.run, steps=saved.run.steps, out=saved.run.out, threads=saved.run.threads,
+            tensorboard=saved.run.tensorboard,
+        )  # fmt: skip
+        mine = dataclasses.replace(config, run=run, wandb=saved.wandb)
         if self._same_dataset(mine.data.dataset, saved.data.dataset, state):
             mine = dataclasses.replace(
                 mine, data=dataclasses.replace(mine.data, dataset=saved.data.dataset)
@@ -289,11 +342,11 @@ class Trainer:
                 f"--run.init_from {source} holds a {saved.get('policy')} policy whose "
                 "configuration differs from this run's: fine-tune with the same preset and method"
             )
-        policy.load_weights(ckpt)
-        if (ckpt / "ema.safetensors").is_file():  # the weights that run was evaluated with
+        policy.load_weights(ckpt)  # the weights that run is evaluated with (its EMA's, if kept)
+        if (ckpt / ckpt_io.OLD_EMA).is_file():  # the earlier layout kept the EMA beside them
             from safetensors.torch import load_file
 
-            policy.load_state_dict(load_file(str(ckpt / "ema.safetensors")))
+            policy.load_state_dict(load_file(str(ckpt / ckpt_io.OLD_EMA)))
         # The normaliser is set from this run's data afterwards.
 
     @staticmethod
@@ -325,14 +378,14 @@ class Trainer:
                 raise TrainingError(f"{cam} images are {size} px, set --policy.image_size {size}")
 
     def _load_state(self, ckpt: Path, state: dict) -> None:
-        from safetensors.torch import load_file
-
-        self.accelerator.unwrap_model(self.policy).load_weights(ckpt)
+        model = self.accelerator.unwrap_model(self.policy)
+        model.load_weights(ckpt)  # the pretrained folder's: the EMA when the run keeps one
+        if self.ema is not None:
+            self.ema.load_state_dict(model.state_dict())
+            ckpt_io.load_training_weights(model, ckpt)
         self.optimizer.load_state_dict(state["optimizer"])
         if self.objective_state is not None:
             self.objective_state.load_state_dict(state["objective"])
-        if self.ema is not None:
-            self.ema.load_state_dict(load_file(str(ckpt / "ema.safetensors")))
         ckpt_io.restore_rng(state["rng"])
         self.start_step = int(state["step"])
         log = self.out / LOG_FILE
@@ -437,10 +490,28 @@ class Trainer:
         if main:
             self.out.mkdir(parents=True, exist_ok=True)
             ckpt_io.save_config(self.out / ckpt_io.CONFIG_FILE, cfg)
-        writer = self._tensorboard() if main and cfg.run.tensorboard else None
+        trackers = []
+        try:
+            if main:
+                record = cfg_io.to_dict(cfg)
+                resumed = self.start_step > 0
+                trackers = tracking.open_trackers(
+                    cfg.run.tensorboard, cfg.wandb, self.out, record, resumed
+                )
+        except Exception as err:
+            self.close()
+            raise TrainingError(f"cannot start the experiment tracker: {err}") from err
         # A fresh run starts a clean log (an earlier run killed before its first checkpoint
         # leaves one); a resumed run appends to the log cut back to its checkpoint.
-        log = (self.out / LOG_FILE).open("a" if self.start_step else "w") if main else None
+        # Opened without following a link: one planted there would be overwritten.
+        log = open_text_nofollow(self.out / LOG_FILE, append=self.start_step > 0) if main else None
+        # Warns while ARFM's weighting is off (alpha* at a clip bound, ESS/B too low); a resumed
+        # run's monitor first replays the log it continues.
+        monitor = (
+            diagnostics.RunMonitor.open(cfg, self.out, self.out / LOG_FILE, self.start_step > 0)
+            if main
+            else None
+        )
         self.saved_step = self.start_step
         bar = tqdm(
             total=cfg.run.steps,
@@ -485,10 +556,10 @@ class Trainer:
                     if log is not None:
                         log.write(json.dumps(row) + "\n")
                         log.flush()
-                    if writer is not None:
-                        for k, v in row.items():
-                            if k != "step":
-                                writer.add_scalar(k, v, done)
+                    for tracker in trackers:
+                        tracker.log(row, done)
+                    if monitor is not None:
+                        monitor.log(row)
                     postfix = {"loss": f"{row['train/loss']:.4f}"}
                     if "train/alpha" in row:
                         postfix["alpha"] = f"{row['train/alpha']:.3g}"
@@ -501,10 +572,12 @@ class Trainer:
                     self.save(done)
         finally:
             bar.close()
+            if monitor is not None:
+                monitor.close()
             if log is not None:
                 log.close()
-            if writer is not None:
-                writer.close()
+            for tracker in trackers:
+                tracker.close()
             if self._prefetch is not None:
                 self._prefetch.shutdown(cancel_futures=True)
                 self._prefetch, self._pending = None, {}
@@ -530,12 +603,3 @@ class Trainer:
         )  # fmt: skip
         self.saved_step = step
         return path
-
-    def _tensorboard(self):
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-        except ImportError as err:
-            raise TrainingError(
-                "--run.tensorboard needs the tensorboard package (pip install tensorboard)"
-            ) from err
-        return SummaryWriter(str(self.out / "tensorboard"))

@@ -96,6 +96,7 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
+    from arfm.core.alpha import AlphaSolverConfig
     from arfm.core.weights import arfm_weights
     from arfm.data.labels import LabelTable
     from arfm.policies.lerobot.factory import dataset_metadata
@@ -105,8 +106,10 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
 
     meta = dataset_metadata(camera_dataset)
     features = dataset_to_policy_features(meta.features)
+    # lambda given: the weights are compared with arfm_weights' at that lambda (default: auto)
+    section = PluginObjective(tiny=True, labels=str(camera_dataset), solver=AlphaSolverConfig())
     config = ArfmPI0Config(
-        arfm=PluginObjective(tiny=True, labels=str(camera_dataset)), chunk_size=8,
+        arfm=section, chunk_size=8,
         n_action_steps=8, max_action_dim=8, max_state_dim=8, image_resolution=(32, 32),
         device="cpu",
         input_features={k: f for k, f in features.items() if k != "action"},
@@ -128,6 +131,7 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     w, stats = arfm_weights(adv, per_sample.detach())
     torch.testing.assert_close(loss, (w * per_sample).sum())
     assert logs["arfm_alpha"] == pytest.approx(float(stats["alpha"]))
+    assert policy.training and policy._arfm_monitor.seen == 1  # the weighting monitor's row
     with pytest.raises(ValueError, match=r"--policy\.arfm\.labels=DATA_ROOT"):
         ArfmPI0Config(arfm=PluginObjective(method="rwr"))
 

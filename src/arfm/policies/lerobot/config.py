@@ -16,12 +16,14 @@ class LeRobotConfig:
     kind: Kind = ""
     """pi0, pi05 or smolvla (empty: train the built-in pi0_mini instead)."""
     path: str = ""
-    """Local folder of a pretrained LeRobot policy (config.json, model.safetensors, processors);
-    empty: random initial weights."""
+    """A pretrained LeRobot policy: its folder (config.json, model.safetensors, processors), an
+    arfm or lerobot-train run or checkpoint folder (its newest pretrained_model), or a hub id
+    found in the local hub cache (lerobot/smolvla_base; never downloaded); empty: random initial
+    weights."""
     tiny: bool = False
     """Random initial weights of a tiny model built offline (tests, laptops); needs path empty."""
     tokenizer: str = ""
-    """Local tokenizer folder replacing the hub tokenizer named by the processors (offline runs)."""
+    """A tokenizer replacing the hub tokenizer named by the processors: a local folder, or a hub id in the local cache (offline runs)."""
     chunk_size: int | None = None
     """Action chunk length H (none: the checkpoint's, or 50 for new models)."""
     n_action_steps: int | None = None

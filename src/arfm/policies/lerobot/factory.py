@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from arfm.policies.lerobot.adapter import ACTION, SIDE_FILE, TINY_VLM, LeRobotFlowPolicy
+from arfm.policies.lerobot.adapter import ACTION, SIDE_FILE, STATE, TINY_VLM, LeRobotFlowPolicy
 from arfm.policies.lerobot.config import KINDS, LeRobotConfig
 from arfm.policies.lerobot.pi0 import TinySizes
 
@@ -82,6 +82,31 @@ def dataset_metadata(root: str | Path):
     return LeRobotDatasetMetadata(info.get("repo_id") or f"local/{root.name}", root=root)
 
 
+def pretrained_folder(path: str | Path) -> Path:
+    """The LeRobot pretrained folder that ``--policy.path`` names, absolute: a folder with
+    ``config.json``, the newest ``pretrained_model`` of an arfm or lerobot-train run or checkpoint
+    folder, or a hub id (``lerobot/smolvla_base``) found in the local hub cache (:mod:`arfm.hub`;
+    nothing is downloaded). FileNotFoundError says what is missing and how to fetch it."""
+    from arfm.hub import resolve_model
+
+    folder = resolve_model(str(path))
+    if (folder / "config.json").is_file():
+        return folder
+    from arfm.train.checkpoint import resolve_checkpoint
+
+    try:
+        newest = resolve_checkpoint(folder)
+    except (FileNotFoundError, ValueError):
+        newest = None
+    if newest is not None and (newest / "config.json").is_file():
+        return newest
+    raise FileNotFoundError(
+        f"{path} is not a LeRobot pretrained folder (no config.json); download one first, e.g. "
+        f"`hf download lerobot/pi0_base --local-dir {path}`, or name a model in the local hub "
+        "cache by its id (lerobot/pi0_base after `hf download lerobot/pi0_base`)"
+    )
+
+
 def config_class(kind: str):
     """LeRobot's config class of ``kind`` (importing lerobot.policies registers them)."""
     import lerobot.policies  # noqa: F401
@@ -119,9 +144,11 @@ def _new_config(cfg: LeRobotConfig, meta, work_dir: Path | None):
             return smolvla.tiny_config(inputs, {ACTION: features[ACTION]}, vlm, **overrides)
         overrides.setdefault("chunk_size", 8)
         overrides.setdefault("n_action_steps", overrides["chunk_size"])
+        # Padded widths of 8, or the dataset's own when wider (a bimanual arm's 14 dims).
+        width = {k: f.shape[0] for k, f in features.items() if len(f.shape) == 1}
         overrides |= {
-            "max_state_dim": 8,
-            "max_action_dim": 8,
+            "max_state_dim": max(8, width.get(STATE, 0)),
+            "max_action_dim": max(8, width.get(ACTION, 0)),
             "image_resolution": (sizes[0], sizes[0]),
         }
     return config_class(cfg.kind)(**overrides)
@@ -146,12 +173,7 @@ def build(
     record = {"kind": cfg.kind, "tiny": tiny, "tokenizer": cfg.tokenizer, "renames": renames}
     pre_over: dict = {}
     if cfg.path:
-        path = Path(cfg.path)
-        if not (path / "config.json").is_file():
-            raise FileNotFoundError(
-                f"{path} is not a LeRobot pretrained folder (no config.json); download it first, "
-                f"e.g. `hf download lerobot/pi0_base --local-dir {path}`"
-            )
+        path = pretrained_folder(cfg.path)
         side = path / SIDE_FILE
         if side.is_file():  # an arfm-saved (maybe tiny) policy being fine-tuned again
             saved = json.loads(side.read_text())
@@ -194,7 +216,7 @@ def build(
         if cfg.path:
             pre, post = make_pre_post_processors(
                 policy_cfg,
-                pretrained_path=str(cfg.path),
+                pretrained_path=str(path),
                 preprocessor_overrides=pre_over,
                 postprocessor_overrides=post_over,
             )
@@ -208,7 +230,7 @@ def optimizer_preset(cfg: LeRobotConfig, steps: int) -> dict:
     the kind's defaults) as :class:`arfm.train.config.OptimConfig` fields. As in lerobot-train,
     a run shorter than the decay is fitted to it: warm-up and decay scaled by steps / decay."""
     if cfg.path:
-        values = json.loads((Path(cfg.path) / "config.json").read_text())
+        values = json.loads((pretrained_folder(cfg.path) / "config.json").read_text())
     else:
         values = vars(config_class(cfg.kind)())
     warmup, decay = values["scheduler_warmup_steps"], values["scheduler_decay_steps"]

@@ -23,7 +23,7 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
-from arfm.core.alpha import AlphaSolverConfig
+from arfm.core.alpha import LEROBOT_SOLVER, AlphaSolverConfig
 from arfm.objectives.registry import PLUGIN_METHODS
 from arfm.objectives.rwr import RWRConfig
 
@@ -52,8 +52,8 @@ class PluginObjective:
     """fm (uniform), rwr (softmax(R / beta)) or arfm (softmax(alpha* R), alpha* per batch)."""
     labels: str | None = None
     """Dataset root holding arfm_labels.parquet (`arfm label --dataset ROOT`); rwr/arfm need it."""
-    solver: AlphaSolverConfig = field(default_factory=AlphaSolverConfig)
-    """Algorithm 1's settings (arfm): lam (a number, or auto: calibrated over the run to target_ess, docs/algorithm.md), alpha_min, alpha_max, ..."""
+    solver: AlphaSolverConfig = field(default_factory=lambda: LEROBOT_SOLVER)
+    """Algorithm 1's settings (arfm): lam (default auto: calibrated over the run to target_ess, docs/algorithm.md; or a number), alpha_min, alpha_max, ..."""
     rwr: RWRConfig = field(default_factory=RWRConfig)
     """rwr's temperature."""
     tiny: bool = False

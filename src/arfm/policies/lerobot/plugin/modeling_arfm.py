@@ -8,14 +8,18 @@ Noise and time are drawn by the model's own ``sample_noise`` / ``sample_time`` a
 ``forward``. ``forward(batch, reduction="none")`` returns the unweighted per-sample losses (what
 LeRobot's sample-weighting hook expects), so the plugin composes with it too.
 
-With ``--policy.arfm.solver.lam=auto`` the running statistics behind lambda (:mod:`arfm.core.lam_auto`)
-are buffers of ``model.arfm_lam_state``: lerobot-train saves them in model.safetensors with the
-weights and a resumed run restores them; a stock checkpoint without them starts them afresh.
+With ``--policy.arfm.solver.lam=auto`` (the default) the running statistics behind lambda
+(:mod:`arfm.core.lam_auto`) are buffers of ``model.arfm_lam_state``: lerobot-train saves them in
+model.safetensors with the weights and a resumed run restores them; a stock checkpoint without
+them starts them afresh. While training, the diagnostics go through
+:class:`arfm.train.diagnostics.WeightingMonitor`: alpha* held at a clip bound, or ESS/B below 0.1,
+is said once per run and condition by a ``logging`` warning with its fix.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 
 import torch
 from lerobot.policies.pi0.modeling_pi0 import PI0Policy
@@ -30,6 +34,9 @@ from arfm.policies.lerobot.plugin.configuration_arfm import (
     ArfmPI05Config,
     ArfmSmolVLAConfig,
 )
+from arfm.train.diagnostics import WeightingMonitor
+
+logger = logging.getLogger(__name__)
 
 
 class _ArfmForward:
@@ -43,6 +50,8 @@ class _ArfmForward:
             super().__init__(config, **kwargs)
         self._arfm_objective = config.arfm.objective().build()
         self._arfm_labels = None
+        self._arfm_monitor = None
+        self._arfm_warned: set[str] = set()
         if objective_state(self._arfm_objective) is not None:
             # Under ``model`` (the prefix pi0's from_pretrained gives every key), on its device.
             device = next(self.model.parameters()).device
@@ -87,7 +96,30 @@ class _ArfmForward:
         loss = weighted_loss(per_sample, weights)
         out = {"loss": loss.item(), "loss_mean": per_sample.detach().mean().item()}
         out.update({f"arfm_{k}": float(v) for k, v in stats.items()})
+        if self.training and self.config.arfm.method == "arfm":
+            self._watch(out)
         return loss, out
+
+    def _watch(self, logged: dict) -> None:
+        """Feed this step's diagnostics to the weighting monitor; warn (once per condition, on
+        the main process) when ARFM's weighting is off."""
+        if self._arfm_monitor is None:
+            solver = self.config.arfm.solver
+            self._arfm_monitor = WeightingMonitor(solver, flags="--policy.arfm.solver.", sep="=")
+        monitor = self._arfm_monitor
+        row = {"step": monitor.seen + 1, "train/alpha": logged["arfm_alpha"]}
+        row["train/ess_frac"] = logged["arfm_ess_frac"]
+        monitor.update(row)
+        dist = torch.distributed
+        if dist.is_available() and dist.is_initialized() and dist.get_rank() != 0:
+            return
+        for episode in monitor.episodes:
+            if episode.condition not in self._arfm_warned:
+                self._arfm_warned.add(episode.condition)
+                logger.warning(
+                    "arfm: training steps %d-%d: %s",
+                    episode.first_step, episode.last_step, episode.message,
+                )  # fmt: skip
 
 
 class ArfmPI0Policy(_ArfmForward, PI0Policy):
