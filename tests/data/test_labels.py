@@ -145,7 +145,7 @@ def test_labels_with_an_old_size_only_fingerprint_are_refused_with_the_reason(me
         LabelTable.load(metaworld_copy)
 
 
-@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), 1e300])
 def test_a_non_finite_label_anywhere_is_refused_naming_episode_and_column(metaworld_copy, bad):
     table, meta = _labels_for(metaworld_copy)
     column = table.column("advantage").to_numpy().copy()

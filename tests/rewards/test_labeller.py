@@ -326,3 +326,27 @@ def test_video_datasets_are_decoded_through_lerobot(tmp_path):
     np.testing.assert_array_equal(a["joint_vel"], b["joint_vel"])
     # Lossy video frames: similar, not identical, image rewards.
     np.testing.assert_allclose(a["img_mse_main"], b["img_mse_main"], atol=0.05)
+
+
+def test_labels_beyond_float32_stop_the_run_before_anything_is_written(tmp_path):
+    """An action of 1e30 is finite; its squared difference, in the paper's literal reward, is
+    finite in float64 and infinite in the float32 that training reads."""
+    from dataclasses import replace
+
+    root = _dataset_with(tmp_path, _set("action", 1, 4, 1e30))
+    cfg = quick()
+    cfg = replace(cfg, reward=replace(cfg.reward, preset="paper"))
+    with pytest.raises(DatasetError, match=r"column reward is not finite in float32 in episode 1"):
+        label_dataset(root, cfg)
+    _assert_nothing_written(root)
+
+
+def test_an_unwritable_plots_folder_is_refused_before_labelling(tmp_path):
+    from arfm.io import OutputNotWritable
+
+    root = _dataset_with(tmp_path, lambda e, ep: None)
+    (root / "arfm_plots").write_text("a file where the plots folder goes")
+    with pytest.raises(OutputNotWritable, match="label plots"):
+        label_dataset(root, quick(plots=True))
+    _assert_nothing_written(root)
+    label_dataset(root, quick(plots=False))  # without plots it labels

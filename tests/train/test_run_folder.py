@@ -161,3 +161,57 @@ def test_a_log_planted_as_a_link_is_refused_and_its_target_untouched(labelled_da
     argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", "fm"]
     assert main([*argv, "--steps", "2", "--out", str(out), "--no_progress"]) == 2
     assert victim.read_text() == "precious\n"
+
+
+def test_resume_refuses_a_dataset_collected_again_in_place(tmp_path):
+    data = make_metaworld_like(tmp_path / "data", episodes=4, length=16)
+    cfg = tiny_config(data, tmp_path / "run", method="fm", steps=4, save_every=2)
+    Trainer(
+        dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=2)), progress=False
+    ).fit()
+    shutil.rmtree(data)
+    make_metaworld_like(data, episodes=5, length=16, seed=3)  # the same path, other data
+    with pytest.raises(TrainingError, match="changed since the run began"):
+        Trainer(cfg, resume=True, progress=False)
+
+
+def test_a_torn_last_log_line_is_dropped_on_resume_and_a_broken_one_named(
+    labelled_dataset, tmp_path
+):
+    out = tmp_path / "run"
+    cfg = tiny_config(labelled_dataset, out, method="fm", steps=4, save_every=2)
+    Trainer(
+        dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=3)), progress=False
+    ).fit()
+    log = out / "train_log.jsonl"
+    with log.open("a") as f:
+        f.write('{"step": 4, "train/lo')  # a run killed while writing its next row
+    Trainer(cfg, resume=True, progress=False).fit()
+    assert [r["step"] for r in _log(out)] == [1, 2, 3, 4]
+    lines = log.read_text().splitlines()
+    log.write_text("\n".join([lines[0], "not json", *lines[1:]]) + "\n")
+    longer = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=6))
+    with pytest.raises(TrainingError, match=r"train_log\.jsonl line 2 is not a training log row"):
+        Trainer(longer, resume=True, progress=False).fit()
+
+
+def test_no_checkpoint_is_written_of_nan_weights(labelled_dataset, tmp_path):
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
+
+    out = tmp_path / "run"
+    cfg = tiny_config(labelled_dataset, out, method="fm", steps=6, save_every=2, log_every=50)
+    trainer = Trainer(cfg, progress=False)
+    original = trainer.train_step
+
+    def poisoned(step):  # after the first checkpoint, the weights go NaN (an lr of 1e6 does so)
+        metrics = original(step)
+        if step == 2:
+            with __import__("torch").no_grad():
+                next(trainer.policy.parameters()).fill_(float("nan"))
+        return metrics
+
+    trainer.train_step = poisoned
+    with pytest.raises(TrainingError, match=r"NaN or inf at step 4.*step 2 \(finite\) is kept"):
+        trainer.fit()
+    assert checkpoint_step(resolve_checkpoint(out)) == 2
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000002", "last"]

@@ -131,7 +131,7 @@ def validate_labels(root: str | Path, table: pa.Table, metadata: Mapping) -> Non
     """Raise :class:`StaleLabelsError` unless the labels match the dataset at ``root``.
 
     Checks the fingerprint, the frame count, that the table's indices are exactly the
-    dataset's global frame indices, and that every float column is finite.
+    dataset's global frame indices, and that every float column is finite (in float32, as it is trained).
     """
     meta = open_dataset(root)
     hint = f"re-run `arfm label --dataset {root}`"
@@ -160,7 +160,9 @@ def validate_labels(root: str | Path, table: pa.Table, metadata: Mapping) -> Non
         values = table.column(name).to_numpy()
         if not np.issubdtype(values.dtype, np.floating):
             continue
-        bad = np.flatnonzero(~np.isfinite(values))
+        # Training reads them as float32: 1e300 is finite here and inf there.
+        with np.errstate(over="ignore"):
+            bad = np.flatnonzero(~np.isfinite(values.astype(np.float32)))
         if len(bad):
             first = int(bad[0])
             frame = int(table.column("index")[first].as_py())

@@ -178,6 +178,8 @@ def label_dataset(
     """
     meta = open_dataset(root)  # a missing or broken dataset is reported as such, first
     check_writable(meta.root, LABELS_FILE)
+    if cfg.plots:  # checked now, not after the labels are written
+        check_writable(meta.root / PLOTS_DIR, "the label plots")
     with OutputLock(meta.root, "arfm label", file=True):
         return _label_dataset(meta, cfg, repo_id, on_inputs)
 
@@ -237,6 +239,7 @@ def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None, on_inputs) -> La
             "advantage": advantage,
         }
     )
+    _check_trainable(table, episode_index)
     fingerprint = dataset_fingerprint(meta)
     returns = {int(episode_index[i]): float(rtg[i]) for i in first}
     lengths = np.diff(np.r_[first, len(index)])
@@ -344,6 +347,22 @@ def _compared_sizes(meta: DatasetMeta, inputs: ResolvedInputs, side: int | None)
         h, w = int(shape[at[0]]), int(shape[at[1]])
         out[key] = {"native": [h, w], "compared": list(shrunk_size(h, w, side))}
     return {"image_size": side, "cameras": out}
+
+
+def _check_trainable(table: pa.Table, episode_index: np.ndarray) -> None:
+    """Raise DatasetError, before anything is written, where a float column is not finite in
+    float32 (what training reads: a value finite in float64 may overflow there), naming the
+    column and the episode."""
+    for name in ("reward", "rtg", "advantage"):
+        with np.errstate(over="ignore", invalid="ignore"):
+            bad = ~np.isfinite(table.column(name).to_numpy().astype(np.float32))
+        if bad.any():
+            first = int(np.flatnonzero(bad)[0])
+            raise DatasetError(
+                f"column {name} is not finite in float32 in episode {int(episode_index[first])} "
+                f"({int(bad.sum())} frame(s)): check that episode's actions, state and joints "
+                "for values far outside the robot's range"
+            )
 
 
 def _stats(values) -> dict:

@@ -25,6 +25,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -153,6 +154,31 @@ def label_stats(labels, index: torch.Tensor, columns: tuple[str, ...]) -> dict:
         v = labels.lookup(index, column).double()
         out[column] = {"mean": [v.mean().item()], "std": [v.std(unbiased=False).item()]}
     return out
+
+
+def cut_log(log: Path, step: int) -> None:
+    """Rewrite the training log ``log`` to its rows up to ``step`` (a resumed run goes on from
+    there). A last line that is not JSON is what a run killed while writing it leaves: it is
+    dropped, with a note; a broken line before the last one is an error naming the file."""
+    lines = log.read_text().splitlines()
+    kept = []
+    for number, line in enumerate(lines, 1):
+        if not line:
+            continue
+        try:
+            row = json.loads(line)
+            at = int(row["step"])
+        except (ValueError, KeyError, TypeError) as err:
+            if number == len(lines):
+                print(f"arfm train: note: dropped the torn last line of {log}", file=sys.stderr)
+                break
+            raise TrainingError(
+                f"--resume: {log} line {number} is not a training log row ({err}): move the file "
+                "away to resume without it"
+            ) from None
+        if at <= step:
+            kept.append(line)
+    ckpt_io.atomic_write_text(log, "".join(k + "\n" for k in kept))
 
 
 class Trainer:
@@ -351,15 +377,24 @@ class Trainer:
 
     @staticmethod
     def _same_dataset(mine: str, saved: str, state: dict) -> bool:
-        """The same folder (however it is spelled), or a moved copy of the same data."""
-        if Path(mine).resolve() == Path(saved).resolve():
-            return True
+        """The same data: the content fingerprint the run recorded, wherever the folder is now
+        (a moved copy resumes); a run without one is compared by its folder. A dataset changed in
+        place since the run began (re-collected, relabelled data files) is refused."""
+        same_folder = Path(mine).resolve() == Path(saved).resolve()
         recorded = state.get("dataset_fingerprint")
         if recorded is None or not (Path(mine) / "meta" / "info.json").is_file():
-            return False
+            return same_folder
         from arfm.data.labels import dataset_fingerprint
 
-        return dataset_fingerprint(mine) == recorded
+        if dataset_fingerprint(mine) == recorded:
+            return True
+        if same_folder:
+            raise TrainingError(
+                f"--resume: the dataset at {mine} changed since the run began (its content "
+                "fingerprint differs from the one the checkpoint recorded): resume on the data "
+                "the run trained on, or start a new run in another --out"
+            )
+        return False
 
     def _check_policy_fits_data(self) -> None:
         p, data = self.config.policy, self.store.data
@@ -390,12 +425,7 @@ class Trainer:
         self.start_step = int(state["step"])
         log = self.out / LOG_FILE
         if log.exists() and self.accelerator.is_main_process:
-            kept = [
-                ln
-                for ln in log.read_text().splitlines()
-                if ln and json.loads(ln)["step"] <= self.start_step
-            ]
-            ckpt_io.atomic_write_text(log, "".join(k + "\n" for k in kept))
+            cut_log(log, self.start_step)
 
     # ------------------------------------------------------------------ one step
     def make_batch(self, step: int) -> tuple[dict, torch.Tensor, torch.Tensor]:
@@ -591,11 +621,24 @@ class Trainer:
             self._lock = None
 
     def save(self, step: int) -> Path | None:
+        """Write the checkpoint of ``step``, unless its weights hold NaN or inf: then the run
+        stops (on every process) and the last checkpoint written, which was finite, stays."""
         self.accelerator.wait_for_everyone()
-        if not self.accelerator.is_main_process:
-            return None
         model = self.accelerator.unwrap_model(self.policy)
         ema = self.ema.state_dict() if self.ema is not None else None
+        tensors = [*model.state_dict().values(), *(ema.values() if ema else ())]
+        if not all(bool(torch.isfinite(t).all()) for t in tensors if t.is_floating_point()):
+            kept = (
+                f"the checkpoint of step {self.saved_step} (finite) is kept"
+                if self.saved_step
+                else "no checkpoint was written"
+            )
+            raise TrainingError(
+                f"the weights hold NaN or inf at step {step}, so no checkpoint was written: lower "
+                f"--optim.lr or check the dataset and its labels; {kept}"
+            )
+        if not self.accelerator.is_main_process:
+            return None
         objective = self.objective_state.state_dict() if self.objective_state is not None else None
         path = ckpt_io.save_checkpoint(
             self.out, step, model, self.config, self.optimizer, ema, objective,
