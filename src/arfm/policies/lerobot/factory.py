@@ -21,6 +21,7 @@ import torch
 from arfm.policies.lerobot.adapter import ACTION, SIDE_FILE, STATE, TINY_VLM, LeRobotFlowPolicy
 from arfm.policies.lerobot.config import KINDS, LeRobotConfig
 from arfm.policies.lerobot.pi0 import TinySizes
+from arfm.policies.lerobot.processor_check import check_processors
 
 
 @contextlib.contextmanager
@@ -174,6 +175,7 @@ def build(
     pre_over: dict = {}
     if cfg.path:
         path = pretrained_folder(cfg.path)
+        check_processors(path)  # before LeRobot builds any step from the folder
         side = path / SIDE_FILE
         if side.is_file():  # an arfm-saved (maybe tiny) policy being fine-tuned again
             saved = json.loads(side.read_text())
@@ -282,6 +284,7 @@ def load(directory: str | Path, device: str | torch.device = "cpu") -> LeRobotFl
     kind = policy_type.removeprefix("arfm_")
     if kind not in KINDS:
         raise ValueError(f"{directory} holds a {policy_type!r} policy, not pi0, pi05 or smolvla")
+    check_processors(directory)  # before LeRobot builds any step from the folder
     side = directory / SIDE_FILE
     record = {"kind": kind, "tiny": None, "tokenizer": "", "renames": {}}
     if side.is_file():

@@ -220,6 +220,9 @@ def convert(src: str | Path, dst: str | Path, section: PluginObjective | None = 
     if kind not in ("pi0", "pi05", "smolvla"):
         raise ValueError(f"{src} holds a {kind!r} policy; the plugin wraps pi0, pi05 and smolvla")
     section = PluginObjective(method="fm") if section is None else section
+    from arfm.policies.lerobot.processor_check import check_processors
+
+    check_processors(src)  # lerobot-train would build the copy's steps: none that runs code
     if dst.exists():
         raise FileExistsError(f"{dst} exists; choose a new folder")
     tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
