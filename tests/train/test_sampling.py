@@ -111,6 +111,25 @@ def test_draws_follow_the_distribution_and_ranks_slice_one_global_draw():
         AdvantageSampler(torch.tensor([0.0, math.nan]), task[:2], torch.arange(2), data, 1, 0)
 
 
+@pytest.mark.parametrize("share", [0.3, 0.6])
+def test_auto_temperature_draws_from_the_target_share(share):
+    g = torch.Generator().manual_seed(2)
+    episode = torch.repeat_interleave(torch.arange(8), 5)
+    task = (episode % 2).long()
+    adv = torch.randn(len(episode), generator=g)
+    data = DataConfig(
+        batch_size=8, sampling="advantage", sampling_unit="episode",
+        sampling_temperature="auto", sampling_target_share=share,
+    )  # fmt: skip
+    sampler = AdvantageSampler(adv, task, episode, data, world=1, seed=0)
+    assert sampler.effective_fraction == pytest.approx(share, rel=1e-6)
+    fixed = dataclasses.replace(data, sampling_temperature=sampler.temperature)
+    same = AdvantageSampler(adv, task, episode, fixed, world=1, seed=0)
+    assert torch.equal(same.rows(3, 0), sampler.rows(3, 0))  # auto is that fixed temperature
+    with pytest.raises(ValueError, match="sampling_target_share"):
+        DataConfig(sampling_target_share=0.0)
+
+
 def test_config_rejects_bad_sampling_settings():
     with pytest.raises(ValueError, match="sampling must be"):
         DataConfig(sampling="weighted")

@@ -40,8 +40,10 @@ class DataConfig:
     """Samples per step and process (the global batch is this times the number of processes)."""
     sampling: Literal["uniform", "advantage"] = "uniform"
     """uniform: every frame once per epoch (the paper); advantage: frames drawn with probability proportional to exp(R* / sampling_temperature), each task keeping its share of the frames (needs labels)."""
-    sampling_temperature: float = 1.0
-    """Temperature of advantage sampling, in units of the (standardised) advantage."""
+    sampling_temperature: float | Literal["auto"] = 1.0
+    """Temperature of advantage sampling, in units of the (standardised) advantage; auto: the temperature at which the sampler draws from sampling_target_share of the frames (docs/algorithm.md)."""
+    sampling_target_share: float = 0.3
+    """sampling_temperature auto: the effective share of the frames, 1 / (N sum p_i^2), the sampler draws from (1: uniform); 0.3: about the 0.27 that T = 0.5 drew from on the object suite, the one temperature measured to close most of the oracle gap (README, Results)."""
     sampling_unit: Literal["frame", "episode"] = "frame"
     """The advantage a frame is drawn by: its own R*, or the mean R* of its episode."""
     augment: bool = True
@@ -60,9 +62,15 @@ class DataConfig:
             raise ValueError(
                 f"data.sampling_unit must be frame or episode, got {self.sampling_unit!r}"
             )
-        if not (self.sampling_temperature > 0 and math.isfinite(self.sampling_temperature)):
+        if not 0.0 < self.sampling_target_share <= 1.0:
             raise ValueError(
-                f"data.sampling_temperature must be a finite number > 0, got "
+                f"data.sampling_target_share must be in (0, 1], got {self.sampling_target_share}"
+            )
+        if self.sampling_temperature != "auto" and not (
+            self.sampling_temperature > 0 and math.isfinite(self.sampling_temperature)
+        ):
+            raise ValueError(
+                f"data.sampling_temperature must be auto or a finite number > 0, got "
                 f"{self.sampling_temperature}"
             )
         if not self.camera_memory_gb >= 0:

@@ -567,6 +567,7 @@ class Trainer:
                     if isinstance(self.sampler, AdvantageSampler):
                         # the share of the frames advantage sampling effectively draws from
                         row["train/sampled_frac"] = self.sampler.effective_fraction
+                        row["train/sampling_temperature"] = self.sampler.temperature
                     if not math.isfinite(row["train/loss"]):
                         kept = (
                             f"the checkpoint of step {self.saved_step} is intact"

@@ -132,8 +132,14 @@ class AdvantageSampler:
     ):
         if not torch.isfinite(advantages).all():
             raise ValueError("advantage sampling: the labels hold NaN or inf advantages")
+        self.temperature = data.sampling_temperature
+        if self.temperature == "auto":
+            self.temperature = temperature_for_share(
+                advantages, task_index, episode_index, data.sampling_target_share,
+                data.sampling_unit,
+            )  # fmt: skip
         self.p = advantage_probabilities(
-            advantages, task_index, episode_index, data.sampling_temperature, data.sampling_unit
+            advantages, task_index, episode_index, self.temperature, data.sampling_unit
         )
         self.batch, self.world, self.seed = data.batch_size, world, seed
 
