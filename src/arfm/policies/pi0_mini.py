@@ -444,7 +444,7 @@ class Pi0Mini(nn.Module):
         return policy.to(device)
 
     def load_weights(self, directory: str | Path) -> None:
-        """Load the weights ``save_pretrained`` wrote into ``directory`` (in place)."""
-        from safetensors.torch import load_file
+        """Load the weights ``save_pretrained`` wrote into ``directory`` (in place, strictly)."""
+        from arfm.policies.weights import WEIGHTS_FILE, load_into
 
-        self.load_state_dict(load_file(str(Path(directory) / "model.safetensors")))
+        load_into(self, Path(directory) / WEIGHTS_FILE)

@@ -55,6 +55,7 @@ import torch
 
 from arfm import config as cfg_io
 from arfm.io import atomic_write_text
+from arfm.policies.weights import load_into
 from arfm.train.config import TrainConfig
 from arfm.train.policy import load_pretrained
 
@@ -284,9 +285,7 @@ def load_policy(
     policy = load_pretrained(ckpt, device=device)
     if (ckpt / OLD_EMA).is_file():  # the earlier layout kept the raw weights as the model's
         if prefer_ema:
-            from safetensors.torch import load_file
-
-            policy.load_state_dict(load_file(str(ckpt / OLD_EMA)))
+            load_into(policy, ckpt / OLD_EMA)
     elif not prefer_ema and (_state_dir(ckpt) / TRAINING_WEIGHTS).is_file():
         load_training_weights(policy, ckpt)
     return policy.to(device).eval(), _run_config(ckpt / CONFIG_FILE)
@@ -294,15 +293,13 @@ def load_policy(
 
 def load_training_weights(policy: torch.nn.Module, ckpt: Path) -> None:
     """Load the raw weights of a run that keeps an EMA into ``policy`` (in place)."""
-    from safetensors.torch import load_model
-
     path = _state_dir(ckpt) / TRAINING_WEIGHTS
     if not path.is_file():
         raise FileNotFoundError(
             f"{path} is missing: the run keeps an EMA, and its checkpoints keep the weights being "
             "trained there"
         )
-    load_model(policy, str(path), device=str(next(policy.parameters()).device))
+    load_into(policy, path)
 
 
 def _run_config(path: Path) -> TrainConfig | None:

@@ -370,9 +370,9 @@ class Trainer:
             )
         policy.load_weights(ckpt)  # the weights that run is evaluated with (its EMA's, if kept)
         if (ckpt / ckpt_io.OLD_EMA).is_file():  # the earlier layout kept the EMA beside them
-            from safetensors.torch import load_file
+            from arfm.policies.weights import load_into
 
-            policy.load_state_dict(load_file(str(ckpt / ckpt_io.OLD_EMA)))
+            load_into(policy, ckpt / ckpt_io.OLD_EMA)
         # The normaliser is set from this run's data afterwards.
 
     @staticmethod

@@ -85,3 +85,13 @@ def test_unknown_registry_names_and_outside_classes_are_refused(tmp_path):
     step = {"class": "lerobot.processor.normalize_processor.NormalizerProcessorStep"}
     (tmp_path / "policy_preprocessor.json").write_text(json.dumps({"steps": [step]}))
     check_processors(tmp_path)  # LeRobot's own step by its class path
+
+
+def test_a_training_length_named_steps_is_not_a_pipeline(tmp_path):
+    """lerobot-train's train_config.json (copied into pretrained_model) holds "steps": N, the
+    training length; a processor file whose steps are not a list is still refused."""
+    (tmp_path / "train_config.json").write_text(json.dumps({"steps": 3, "batch_size": 2}))
+    check_processors(tmp_path)
+    (tmp_path / "policy_postprocessor.json").write_text(json.dumps({"steps": 3}))
+    with pytest.raises(UntrustedProcessor, match="'steps' is not a list"):
+        check_processors(tmp_path)

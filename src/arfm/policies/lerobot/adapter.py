@@ -170,10 +170,10 @@ class LeRobotFlowPolicy(nn.Module):
 
     def load_weights(self, directory: str | Path) -> None:
         """Load the weights ``save_pretrained`` wrote into ``directory`` (in place; LeRobot's
-        file, whose tied embeddings are stored once)."""
-        from safetensors.torch import load_model
+        file, whose tied embeddings are stored once), strictly."""
+        from arfm.policies.weights import WEIGHTS_FILE, load_into
 
-        load_model(self.policy, str(Path(directory) / "model.safetensors"))
+        load_into(self.policy, Path(directory) / WEIGHTS_FILE)
 
     def save_pretrained(self, directory: str | Path) -> None:
         """A LeRobot pretrained folder (policy + processors) plus ``arfm_lerobot.json``."""

@@ -22,6 +22,7 @@ from arfm.policies.lerobot.adapter import ACTION, SIDE_FILE, STATE, TINY_VLM, Le
 from arfm.policies.lerobot.config import KINDS, LeRobotConfig
 from arfm.policies.lerobot.pi0 import TinySizes
 from arfm.policies.lerobot.processor_check import check_processors
+from arfm.policies.weights import check_loaded
 
 
 @contextlib.contextmanager
@@ -197,6 +198,8 @@ def build(
         policy_cfg.gradient_checkpointing = True
     with _backbone(cfg.kind, record):
         policy = make_policy(policy_cfg, ds_meta=meta, rename_map=renames or None)
+    if cfg.path:
+        check_loaded(policy, path)  # LeRobot's loader leaves what it cannot read random
     stats = meta.stats
     pre_over |= {
         "device_processor": {"device": str(device)},
@@ -302,6 +305,7 @@ def load(directory: str | Path, device: str | torch.device = "cpu") -> LeRobotFl
     overrides = {"device_processor": {"device": str(device)}} | _own_vlm(policy_cfg, directory)
     with _backbone(kind, record):
         policy = get_policy_class(policy_type).from_pretrained(directory, config=policy_cfg)
+    check_loaded(policy, directory)  # LeRobot's loader leaves what it cannot read random
     with tokenizer_override(tokenizer):
         pre, post = make_pre_post_processors(
             policy_cfg, pretrained_path=str(directory), preprocessor_overrides=overrides

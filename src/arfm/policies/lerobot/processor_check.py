@@ -68,6 +68,8 @@ def check_processors(folder: str | Path) -> None:
             continue  # config.json, train_config.json, arfm's side files
         steps = pipeline["steps"]
         if not isinstance(steps, list):
+            if "processor" not in path.name:
+                continue  # lerobot-train's train_config.json: "steps" is the training length
             raise UntrustedProcessor(f"{path}: 'steps' is not a list")
         for i, step in enumerate(steps):
             if not isinstance(step, dict):
