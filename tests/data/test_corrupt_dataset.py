@@ -59,3 +59,58 @@ def test_a_corrupt_episode_table_is_named(labelled):
     table.write_bytes(table.read_bytes()[:100])
     with pytest.raises(DatasetError, match="cannot be read as episode metadata"):
         open_dataset(labelled)
+
+
+def _data_file(root):
+    return next((root / "data").rglob("*.parquet"))
+
+
+def test_a_dropped_column_is_named_with_its_file_before_any_work(labelled, tmp_path):
+    import pyarrow.parquet as pq
+
+    data = _data_file(labelled)
+    pq.write_table(pq.read_table(data).drop(["observation.environment_state"]), data)
+    with pytest.raises(
+        DatasetError,
+        match=r"file-000\.parquet lacks the column\(s\) \['observation\.environment_state'\]",
+    ):
+        open_dataset(labelled)
+    with pytest.raises(TrainingError, match="lacks the column"):
+        Trainer(tiny_config(labelled, tmp_path / "run", method="fm"), progress=False)
+
+
+def test_a_truncated_data_file_is_named(labelled):
+    data = _data_file(labelled)
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    with pytest.raises(
+        DatasetError, match=r"file-000\.parquet cannot be read .*cut short or corrupt"
+    ):
+        open_dataset(labelled)
+
+
+def test_a_data_file_with_other_rows_is_refused(labelled):
+    import pyarrow.parquet as pq
+
+    data = _data_file(labelled)
+    pq.write_table(pq.read_table(data).slice(0, 10), data)
+    with pytest.raises(DatasetError, match="holds 10 frames, meta/episodes says 16"):
+        open_dataset(labelled)
+
+
+def test_corrupt_pages_are_named_and_nothing_is_labelled(labelled, tmp_path):
+    """Pages that do not decode (the footer intact) stop label and train with the file's name,
+    and label writes nothing."""
+    from arfm.data.labels import LABELS_FILE
+    from arfm.rewards.labeller import label_dataset
+
+    data = _data_file(labelled)
+    raw = bytearray(data.read_bytes())
+    for i in range(len(raw) // 10, len(raw) // 2, 7):
+        raw[i] = (raw[i] * 31 + 7) % 256
+    data.write_bytes(bytes(raw))
+    (labelled / LABELS_FILE).unlink()
+    with pytest.raises(DatasetError, match=r"file-000\.parquet cannot be read"):
+        label_dataset(labelled)
+    assert not (labelled / LABELS_FILE).exists()
+    with pytest.raises(ValueError, match=r"file-000\.parquet cannot be read"):
+        Trainer(tiny_config(labelled, tmp_path / "run", method="fm"), progress=False)

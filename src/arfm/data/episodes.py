@@ -160,6 +160,7 @@ def open_dataset(root: str | Path) -> DatasetMeta:
         )
 
     _check_episodes(root, info, episodes)
+    _check_data_files(root, features, episodes)
     # LeRobot writes the tasks as a pandas frame indexed by the task string (column ``task``).
     tasks_path = root / "meta" / "tasks.parquet"
     try:
@@ -209,6 +210,51 @@ def _check_episodes(root: Path, info: dict, episodes: list[EpisodeMeta]) -> None
                 f"{root}: {f} is missing (it holds episode(s) {eps[0]}"
                 f"{f'-{eps[-1]}' if len(eps) > 1 else ''}); the dataset is incomplete"
             )
+
+
+def _check_data_files(root: Path, features: Mapping, episodes: list[EpisodeMeta]) -> None:
+    """Each data file's footer reads, holds every column info.json lists (all features but the
+    videos) and as many rows as its episodes: checked from the footers alone, before any work."""
+    expected = [k for k, f in features.items() if f.get("dtype") != "video"]
+    rows: dict[str, int] = {}
+    for e in episodes:
+        rows[e.data_file] = rows.get(e.data_file, 0) + e.length
+    for f, n in rows.items():
+        path = root / f
+        with _reading(path, "its Parquet footer"):
+            md = pq.read_metadata(path)
+        names = set(md.schema.to_arrow_schema().names)
+        missing = [k for k in expected if k not in names]
+        if missing:
+            raise DatasetError(
+                f"{path} lacks the column(s) {missing} that meta/info.json lists: the file was "
+                "rewritten without them or belongs to another dataset; restore it, or remove "
+                "the features from meta/info.json if the dataset no longer has them"
+            )
+        if md.num_rows != n:
+            raise DatasetError(
+                f"{path} holds {md.num_rows} frames, meta/episodes says {n}: the file is "
+                "incomplete or from another version of the dataset"
+            )
+
+
+class _reading:
+    """Reading ``path``: a Parquet or I/O error becomes a :class:`DatasetError` naming the file
+    and what was being read (a truncated file, corrupt pages)."""
+
+    def __init__(self, path: Path, what: str):
+        self.path, self.what = path, what
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if isinstance(err, (pa.ArrowException, OSError)):
+            raise DatasetError(
+                f"{self.path} cannot be read ({self.what}: {err}): the file is cut short or "
+                "corrupt; restore it from the dataset's source"
+            ) from None
+        return False
 
 
 def _check_keys(meta: DatasetMeta, keys: Sequence[str], where: str) -> None:
@@ -315,9 +361,10 @@ def read_episode(
     stored = list(dict.fromkeys(["index", *(["timestamp"] if videos else []), *keys]))
     stored = [k for k in stored if k not in videos]
 
-    pf = _open_parquet(meta.root / ep.data_file)
-    groups = _row_groups_overlapping(pf, ep.from_index, ep.to_index)
-    table = pf.read_row_groups(groups, columns=stored)
+    with _reading(meta.root / ep.data_file, f"{where}, columns {stored}"):
+        pf = _open_parquet(meta.root / ep.data_file)
+        groups = _row_groups_overlapping(pf, ep.from_index, ep.to_index)
+        table = pf.read_row_groups(groups, columns=stored)
     index = table.column("index").to_numpy()
     lo, hi = np.searchsorted(index, [ep.from_index, ep.to_index])
     table = table.slice(int(lo), int(hi - lo))
@@ -348,9 +395,11 @@ def read_columns(meta: DatasetMeta, keys: Sequence[str]) -> dict[str, np.ndarray
         raise DatasetError(f"read_columns reads no image or video keys, got {cameras}")
     stored = list(dict.fromkeys(["index", *keys]))
     files = sorted({ep.data_file for ep in meta.episodes})
-    table = pa.concat_tables(pq.read_table(meta.root / f, columns=stored) for f in files).sort_by(
-        "index"
-    )
+    tables = []
+    for f in files:
+        with _reading(meta.root / f, f"columns {stored}"):
+            tables.append(pq.read_table(meta.root / f, columns=stored))
+    table = pa.concat_tables(tables).sort_by("index")
     return {k: _to_numpy(table.column(k), meta.features[k], table.num_rows) for k in stored}
 
 
@@ -399,10 +448,11 @@ def read_frames(meta: DatasetMeta, key: str, index: np.ndarray) -> np.ndarray:
 def _rows(path: Path, columns: list[str], wanted: np.ndarray) -> dict:
     """``columns`` of the rows whose ``index`` is each of ``wanted`` [n], in that order. Opens its
     own reader: a cached ``ParquetFile`` must not be read from two threads at once."""
-    pf = pq.ParquetFile(path)
-    table = pf.read_row_groups(
-        _row_groups_overlapping(pf, int(wanted.min()), int(wanted.max()) + 1), columns=columns
-    )
+    with _reading(path, f"columns {columns}"):
+        pf = pq.ParquetFile(path)
+        table = pf.read_row_groups(
+            _row_groups_overlapping(pf, int(wanted.min()), int(wanted.max()) + 1), columns=columns
+        )
     index = table.column("index").to_numpy()
     order = np.argsort(index, kind="stable")
     at = order[np.searchsorted(index, wanted, sorter=order)]

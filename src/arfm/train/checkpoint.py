@@ -44,6 +44,7 @@ refused with what to do (train it again in a new ``--out``).
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import random
@@ -104,6 +105,11 @@ def _holding(module: torch.nn.Module, state: dict[str, torch.Tensor]):
         module.load_state_dict(own)
 
 
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (most often: the disk is full); the message names the
+    folder and the space it needs, and no partial folder is left behind."""
+
+
 def save_checkpoint(
     out: Path,
     step: int,
@@ -115,16 +121,48 @@ def save_checkpoint(
     dataset_fingerprint: str | None = None,
     threads: int | None = None,
 ) -> Path:
-    """Write OUT/checkpoints/<step> atomically and point ``last`` at it; returns its folder."""
-    from safetensors.torch import save_model
+    """Write OUT/checkpoints/<step> atomically and point ``last`` at it; returns its folder.
 
+    The folder is written under a temporary name and renamed into place; a failed write (a full
+    disk: PyTorch's C++ writer reports it as ``basic_ios::clear``) removes the temporary folder
+    and raises :class:`CheckpointWriteError`. Temporary folders of processes that died while
+    saving are cleared first."""
     root = Path(out) / CHECKPOINTS
     root.mkdir(parents=True, exist_ok=True)
+    clear_stale(root)
     name = step_name(step)
     final = root / name
     tmp = root / f".{name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
+    try:
+        _write_checkpoint(
+            tmp, step, policy, config, optimizer, ema_state, objective_state,
+            dataset_fingerprint, threads,
+        )  # fmt: skip
+    except BaseException as err:
+        from safetensors import SafetensorError
+
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(err, (OSError, RuntimeError, SafetensorError)):
+            raise _write_error(root, policy, optimizer, ema_state, err) from err
+        raise
+    if final.exists():
+        old = root / f".{name}.old-{os.getpid()}"
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, final)
+    _point_last(root, name)
+    return final
+
+
+def _write_checkpoint(
+    tmp, step, policy, config, optimizer, ema_state, objective_state, dataset_fingerprint, threads
+) -> None:
+    from safetensors.torch import save_model
+
     state_dir = tmp / STATE_DIR
     state_dir.mkdir(parents=True)
     if ema_state is None:
@@ -153,15 +191,63 @@ def save_checkpoint(
         state_dir / TRAINING_STATE,
     )
     (state_dir / TRAINING_STEP).write_text(json.dumps({"step": step}, indent=4) + "\n")
-    if final.exists():
-        old = root / f".{name}.old-{os.getpid()}"
-        os.replace(final, old)
-        os.replace(tmp, final)
-        shutil.rmtree(old)
-    else:
-        os.replace(tmp, final)
-    _point_last(root, name)
-    return final
+
+
+def checkpoint_bytes(
+    policy: torch.nn.Module, optimizer: torch.optim.Optimizer, ema: dict | None
+) -> int:
+    """About what one checkpoint takes on disk: the weights (twice with an EMA) and the
+    optimiser's state."""
+
+    def size(tensors) -> int:
+        return sum(t.numel() * t.element_size() for t in tensors if torch.is_tensor(t))
+
+    weights = size(policy.state_dict().values())
+    moments = size(v for state in optimizer.state.values() for v in state.values())
+    return weights * (2 if ema is not None else 1) + moments
+
+
+def _write_error(root, policy, optimizer, ema, err) -> CheckpointWriteError:
+    need = checkpoint_bytes(policy, optimizer, ema)
+    free = shutil.disk_usage(root).free
+    mb = 1 << 20
+    if free < 2 * need or getattr(err, "errno", None) in (errno.ENOSPC, errno.EDQUOT):
+        return CheckpointWriteError(
+            f"no space to save a checkpoint in {root}: it needs about {need / mb:.1f} MB, "
+            f"{free / mb:.1f} MB are free; free some space (older checkpoints there can go) "
+            "and continue with --resume from the last one written"
+        )
+    return CheckpointWriteError(f"the checkpoint could not be written in {root}: {err}")
+
+
+def clear_stale(root: Path) -> None:
+    """Remove the temporary folders (``.<step>.tmp-<pid>``) that processes which are no longer
+    running left in ``root``; a checkpoint set aside for replacement (``.<step>.old-<pid>``) by
+    one of them goes back to its name if nothing replaced it."""
+    for entry in root.glob(".*-*"):
+        stem, _, pid = entry.name.rpartition("-")
+        kind = stem.rpartition(".")[2]
+        if kind not in ("tmp", "old") or not pid.isdigit() or _alive(int(pid)):
+            continue
+        name = stem[1:].rpartition(".")[0]
+        if kind == "old" and entry.is_dir() and not os.path.lexists(root / name):
+            os.replace(entry, root / name)
+        elif entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def _point_last(root: Path, name: str) -> None:

@@ -122,6 +122,7 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
 
 def run(args: argparse.Namespace) -> int:
     from arfm.io import SymlinkRefused
+    from arfm.train.checkpoint import CheckpointWriteError
     from arfm.train.loop import Trainer, TrainingError
 
     try:
@@ -132,7 +133,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
         trainer = Trainer(config, resume=args.resume, progress=not args.no_progress)
         out = trainer.fit()
-    except (TrainingError, ValueError, FileNotFoundError, SymlinkRefused) as err:
+    except (
+        TrainingError,
+        ValueError,
+        FileNotFoundError,
+        SymlinkRefused,
+        CheckpointWriteError,
+    ) as err:
         print(f"arfm train: error: {err}", file=sys.stderr)
         return 2
     print(f"done: checkpoints and train_log.jsonl in {out}")
