@@ -80,3 +80,21 @@ def test_thread_claim_does_not_follow_a_planted_link(tmp_path, victim, monkeypat
     (tmp_path / "claims" / str(os.getpid())).symlink_to(victim)
     threads.claim(1)  # refused quietly: a claim is advice, never worth an error
     assert victim.read_text() == "precious\n"
+
+
+def test_temporaries_that_killed_writers_left_are_cleared(tmp_path):
+    """A ``.NAME.PID.tmp`` of a process that no longer runs goes on the next write of NAME; a
+    live writer's, and other files' temporaries, stay."""
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    dead = tmp_path / f".plot.png.{child.pid}.tmp"
+    live = tmp_path / f".plot.png.{os.getppid()}.tmp"
+    other = tmp_path / f".other.png.{child.pid}.tmp"
+    for path in (dead, live, other):
+        path.write_text("half a file")
+    io.atomic_write_text(tmp_path / "plot.png", "done")
+    assert (tmp_path / "plot.png").read_text() == "done"
+    assert not dead.exists() and live.exists() and other.exists()

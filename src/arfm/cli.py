@@ -150,7 +150,15 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    return args._run(args)
+    try:
+        return args._run(args)
+    except KeyboardInterrupt:  # Ctrl-C: a line, not a traceback (writes are atomic: no torn file)
+        print(
+            f"arfm {args.command}: interrupted; what it wrote is whole (files are written "
+            "atomically): run it again, with --resume for train, to go on",
+            file=sys.stderr,
+        )
+        return 130
 
 
 if __name__ == "__main__":

@@ -49,14 +49,30 @@ def open_text_nofollow(path: str | Path, append: bool) -> IO[str]:
     return os.fdopen(open_nofollow(path, flags), "a" if append else "w")
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this machine (this one included)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> None:
     """Run ``write(tmp_path)``, then rename onto ``path``; on failure remove the temporary.
 
     ``path`` must not be a symbolic link; whatever sits at the temporary name (ours by its pid:
-    a leftover, or a planted link) is removed first, so ``write`` creates a fresh file."""
+    a leftover, or a planted link) is removed first, so ``write`` creates a fresh file, and so are
+    the temporaries of ``path`` that killed processes left."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     refuse_symlink(path)
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = stale.name[len(path.name) + 2 : -len(".tmp")]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            stale.unlink(missing_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.unlink(missing_ok=True)
     try:

@@ -27,7 +27,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from arfm.io import atomic_write_text
+from arfm.io import atomic_write_text, pid_alive
 
 CLAIMS = Path(tempfile.gettempdir()) / "arfm-threads"
 _registered: set[Path] = set()
@@ -40,16 +40,6 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
-
-
 def claimed_by_others() -> int:
     """Threads that other live arfm processes on this machine took."""
     total = 0
@@ -57,7 +47,7 @@ def claimed_by_others() -> int:
         for path in CLAIMS.iterdir():
             if not path.name.isdigit() or int(path.name) == os.getpid():
                 continue
-            if not _alive(int(path.name)):
+            if not pid_alive(int(path.name)):
                 with contextlib.suppress(OSError):
                     path.unlink()
                 continue

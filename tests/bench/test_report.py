@@ -1,6 +1,9 @@
+import json
+
 import pytest
 
-from arfm.bench.report import Cell, grid_table, pool, pool_seeds
+from arfm.bench.protocols import BenchConfig, eval_path, load_results
+from arfm.bench.report import Cell, grid_table, pool, pool_seeds, read_result
 
 
 def _result(successes_per_task):
@@ -66,3 +69,26 @@ def test_gap_closed_on_hand_made_results_and_seeds_paired_across_noise():
     # A seed missing at one noise level is left out of everything that averages over noise.
     noisy = {"0.1": {0: _sr(1), 2: _sr(3)}, "0.2": {0: _sr(1), 1: _sr(2), 2: _sr(3)}}
     assert paired_seeds(noisy, ["0.1", "0.2"]) == [0, 2]
+
+
+def test_a_malformed_evaluation_file_is_named_by_the_tables(tmp_path):
+    """bench --report_only reads every evaluation JSON: a truncated one or one without the
+    per-episode successes is named with what to do, not a KeyError."""
+    cfg = BenchConfig(protocol="multitask", preset="ci", seeds=(0,), out=str(tmp_path))
+    good = _result({"reach-v3": [True, False]})
+    paths = [
+        eval_path(tmp_path, s, m, 0, sigma)
+        for s in cfg.suites
+        for m in cfg.names
+        for sigma in cfg.noise
+    ]
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(good))
+    assert read_result(paths[0]) == good
+    paths[-1].write_text(json.dumps({"success_rate": 0.5}))
+    with pytest.raises(ValueError, match=rf"{paths[-1].name} is not an evaluation result"):
+        load_results(cfg)
+    paths[-1].write_text('{"eval/tasks": {"reach-v3": {"succ')
+    with pytest.raises(ValueError, match=rf"{paths[-1].name} is not valid JSON .*move it away"):
+        load_results(cfg)

@@ -137,7 +137,8 @@ def test_n_action_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
 
     # an evaluation written at n_action_steps 10 is not reused by a run evaluated at 5 ...
     cfg = PipelineConfig(suite="tiny", tasks=(), eval_episodes_per_task=2, noise=(0.0,))
-    recorded = {"eval/sr": 0.5, "config": {**vars(runner_config(cfg)), "n_action_steps": 10}}
+    recorded = {"eval/sr": 0.5, "eval/tasks": {"reach-v3": {"successes": [True, False]}}}
+    recorded["config"] = {**vars(runner_config(cfg)), "n_action_steps": 10}
     recorded["config"]["tasks"] = None
     path = tmp_path / "noise0.json"
     path.write_text(json.dumps(recorded))
@@ -165,7 +166,8 @@ def test_eval_max_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
         PipelineConfig(eval_max_steps=0)
     # an evaluation at the tasks' own limits is not reused by a run with a 40-step limit
     cfg = PipelineConfig(suite="tiny", tasks=(), eval_episodes_per_task=2, noise=(0.0,))
-    recorded = {"eval/sr": 0.5, "config": {**vars(runner_config(cfg)), "tasks": None}}
+    recorded = {"eval/sr": 0.5, "eval/tasks": {"reach-v3": {"successes": [True, False]}}}
+    recorded["config"] = {**vars(runner_config(cfg)), "tasks": None}
     path = tmp_path / "noise0.json"
     path.write_text(json.dumps(recorded))
     short = PipelineConfig(**{**vars(cfg), "eval_max_steps": 40})

@@ -163,3 +163,21 @@ def test_a_non_finite_label_anywhere_is_refused_naming_episode_and_column(metawo
     )
     with pytest.raises(StaleLabelsError, match=f"advantage.*episode {episode}"):
         LabelTable.load(metaworld_copy)
+
+
+def test_a_shifted_video_start_changes_the_fingerprint(tmp_path):
+    """An episode's start time in its video file (meta/episodes) decides which frames it reads:
+    shifting it changes the fingerprint, while a copy of the dataset keeps it."""
+    from tests.data.builders import libero_like
+
+    root = libero_like(tmp_path / "ds", n_episodes=2, length=8, use_videos=True)
+    before = dataset_fingerprint(root)
+    copy = shutil.copytree(root, tmp_path / "copy")
+    assert dataset_fingerprint(copy) == before
+    table_path = next((copy / "meta" / "episodes").rglob("*.parquet"))
+    table = pq.read_table(table_path)
+    column = next(c for c in table.column_names if c.endswith("/from_timestamp"))
+    shifted = pa.array([v + 0.05 for v in table.column(column).to_pylist()], pa.float64())
+    table = table.set_column(table.column_names.index(column), column, shifted)
+    pq.write_table(table, table_path)
+    assert dataset_fingerprint(copy) != before

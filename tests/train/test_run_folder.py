@@ -215,3 +215,47 @@ def test_no_checkpoint_is_written_of_nan_weights(labelled_dataset, tmp_path):
         trainer.fit()
     assert checkpoint_step(resolve_checkpoint(out)) == 2
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000002", "last"]
+
+
+def test_ctrl_c_prints_a_line_not_a_traceback_and_the_run_resumes(labelled_dataset, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "arfm", "train", "--preset", "tiny", "--no_progress"]
+    cmd += ["--dataset", str(labelled_dataset), "--out", str(out), "--run.save_every", "3"]
+    proc = subprocess.Popen([*cmd, "--steps", "100000"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoints" / "last").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert not list((out / "checkpoints").glob(".*tmp*"))  # no half-written checkpoint
+    step = json.loads(
+        (out / "checkpoints" / "last" / "training_state" / "training_step.json").read_text()
+    )["step"]
+    resumed = subprocess.run(
+        [*cmd, "--steps", str(step + 3), "--resume"], capture_output=True, text=True, timeout=300
+    )
+    assert resumed.returncode == 0, resumed.stderr
+
+
+def test_an_output_inside_the_dataset_is_refused(labelled_dataset, tmp_path):
+    with pytest.raises(TrainingError, match="is inside the dataset"):
+        Trainer(tiny_config(labelled_dataset, labelled_dataset / "runs" / "a"), progress=False)
+    assert not (labelled_dataset / "runs").exists()
+
+
+def test_a_refused_run_leaves_no_folders_it_made(labelled_dataset, tmp_path):
+    """Refused after its lock made OUT (and the missing parents): all of them go, and a parent
+    that existed before stays."""
+    out = tmp_path / "a" / "b" / "run"
+    config = tiny_config(labelled_dataset, out)
+    bad = dataclasses.replace(config, run=dataclasses.replace(config.run, init_from=str(tmp_path)))
+    with pytest.raises(TrainingError):
+        Trainer(bad, progress=False)
+    assert not (tmp_path / "a").exists() and tmp_path.is_dir()

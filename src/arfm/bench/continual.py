@@ -34,7 +34,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from arfm.bench import stages
-from arfm.bench.report import Cell, markdown_table, method_label, method_style, pool
+from arfm.bench.report import (
+    Cell,
+    markdown_table,
+    method_label,
+    method_style,
+    pool,
+    read_result,
+)
 from arfm.eval.metrics import negative_backward_transfer
 
 NOISE = 0.1
@@ -338,7 +345,7 @@ def load(spec: Spec) -> dict:
                     for seed in spec.seeds:
                         p = eval_path(spec.root, seq, method, seed, i, suite)
                         if p.is_file():
-                            found[seed] = json.loads(p.read_text())
+                            found[seed] = read_result(p)
                     out.setdefault(seq, {}).setdefault(method, {}).setdefault(i, {})[suite] = found
     return out
 

@@ -39,6 +39,7 @@ from arfm.bench.report import (
     plot_sr_vs_noise,
     pool,
     pool_seeds,
+    read_result,
 )
 from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
@@ -550,7 +551,7 @@ def load_results(cfg: BenchConfig) -> dict:
                 for seed in cfg.seeds:
                     path = eval_path(root, suite, method, seed, sigma)
                     if path.is_file():
-                        found[seed] = json.loads(path.read_text())
+                        found[seed] = read_result(path)
                 out.setdefault(suite, {}).setdefault(method, {})[f"{sigma:g}"] = found
     return out
 

@@ -7,6 +7,7 @@ spread between training seeds is reported beside it where there are several seed
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -47,6 +48,28 @@ class Cell:
         if self.seed_std is not None:
             out += f" ±{100 * self.seed_std:.1f}"
         return out
+
+
+def read_result(path: str | Path) -> dict:
+    """An evaluation result JSON of the runner, checked to hold what the tables read (``eval/tasks``:
+    task -> per-episode ``successes``); a file that does not is named, with what to do."""
+    path = Path(path)
+    try:
+        result = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not valid JSON ({err}): {_REDO}") from None
+    tasks = result.get("eval/tasks") if isinstance(result, dict) else None
+    if not isinstance(tasks, dict) or not all(
+        isinstance(t, dict) and isinstance(t.get("successes"), list) for t in tasks.values()
+    ):
+        raise ValueError(
+            f"{path} is not an evaluation result (no 'eval/tasks' with per-episode "
+            f"'successes'): {_REDO}"
+        )
+    return result
+
+
+_REDO = "move it away and run the bench again to evaluate that unit anew"
 
 
 def pool(results: Sequence[Mapping]) -> Cell:

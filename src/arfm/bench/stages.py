@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from arfm.bench.report import read_result
 from arfm.io import atomic_write_json
 from arfm.objectives.registry import METHOD_NAMES, check_methods
 
@@ -381,7 +382,7 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     from arfm.eval.runner import Runner
 
     config = runner_config(cfg)
-    found = {s: json.loads(p.read_text()) for s, p in paths.items() if p.is_file()}
+    found = {s: read_result(p) for s, p in paths.items() if p.is_file()}
     for sigma, result in found.items():
         check_evaluation(paths[sigma], result, config)
     todo = [s for s in paths if s not in found]
@@ -392,7 +393,7 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
                 say(f"eval {run} at noise {sigma:g}")
                 paths[sigma].parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_json(paths[sigma], runner.run(adapter, noise_std=sigma))
-                found[sigma] = json.loads(paths[sigma].read_text())
+                found[sigma] = read_result(paths[sigma])
     return {f"{s:g}": found[s] for s in paths}
 
 

@@ -52,7 +52,8 @@ def dataset_fingerprint(dataset: DatasetMeta | str | Path) -> str:
 
     Every data parquet file is hashed in full (states, actions, rewards, embedded images: what
     the labels are computed from), a video file by its size and its first and last MiB (hashing
-    gigabytes of video on every training start would cost more than it protects). Stable under
+    gigabytes of video on every training start would cost more than it protects), and each
+    episode's place in its videos (file and start time) with the episode table. Stable under
     copying the dataset elsewhere; any re-collection, appended episode or rewritten data file —
     even one of the same size — changes it. Computed once per process for files whose sizes and
     modification times have not changed.
@@ -67,6 +68,12 @@ def dataset_fingerprint(dataset: DatasetMeta | str | Path) -> str:
     )
     episodes = tuple(
         (ep.episode_index, ep.length, ep.from_index, ep.to_index, ep.data_file, tuple(ep.tasks))
+        # Where each video's frames start: shifting it changes every frame an episode reads.
+        + (
+            (tuple(sorted(ep.video_files.items())), tuple(sorted(ep.video_from_s.items())))
+            if ep.video_files
+            else ()
+        )
         for ep in meta.episodes
     )
     tasks = tuple(sorted(meta.tasks.items()))

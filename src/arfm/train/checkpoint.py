@@ -55,7 +55,7 @@ import numpy as np
 import torch
 
 from arfm import config as cfg_io
-from arfm.io import atomic_write_text
+from arfm.io import atomic_write_text, pid_alive
 from arfm.policies.weights import load_into
 from arfm.train.config import TrainConfig
 from arfm.train.policy import load_pretrained
@@ -227,7 +227,7 @@ def clear_stale(root: Path) -> None:
     for entry in root.glob(".*-*"):
         stem, _, pid = entry.name.rpartition("-")
         kind = stem.rpartition(".")[2]
-        if kind not in ("tmp", "old") or not pid.isdigit() or _alive(int(pid)):
+        if kind not in ("tmp", "old") or not pid.isdigit() or pid_alive(int(pid)):
             continue
         name = stem[1:].rpartition(".")[0]
         if kind == "old" and entry.is_dir() and not os.path.lexists(root / name):
@@ -236,18 +236,6 @@ def clear_stale(root: Path) -> None:
             shutil.rmtree(entry, ignore_errors=True)
         else:
             entry.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process
-        return True
-    return True
 
 
 def _point_last(root: Path, name: str) -> None:

@@ -20,6 +20,7 @@ draws its own slice of the global batch, and the ARFM statistics are global (arf
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -181,6 +182,15 @@ def cut_log(log: Path, step: int) -> None:
     ckpt_io.atomic_write_text(log, "".join(k + "\n" for k in kept))
 
 
+def _missing_folders(path: Path) -> list[Path]:
+    """``path`` and those of its parents that do not exist yet, innermost first."""
+    missing = []
+    while not path.exists() and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    return missing
+
+
 class Trainer:
     """One training run. ``fit()`` trains to ``config.run.steps`` and returns the output folder."""
 
@@ -192,18 +202,28 @@ class Trainer:
         self.out = Path(config.run.out) if config.run.out else default_out(config)
         if self.out.exists() and not self.out.is_dir():
             raise TrainingError(f"--out {self.out} is a file: give a folder for the run")
+        if config.data.dataset:
+            data, out = Path(config.data.dataset).resolve(), self.out.resolve()
+            if out == data or data in out.parents:
+                raise TrainingError(
+                    f"--out {self.out} is inside the dataset {data}: the run's files would change "
+                    "the dataset's folder; choose an output folder outside it"
+                )
         self.progress = progress
         self.start_step = 0
         self._lock = None
-        existed = self.out.exists()
+        made = _missing_folders(self.out)  # the run's folder and the parents it will create
         try:
             self._setup(config, resume)
         except BaseException:
             self.close()
-            # A run refused before it started leaves nothing behind (the lock made the folder).
+            # A run refused before it started leaves nothing behind (the lock made the folders).
             leftover = set(os.listdir(self.out)) if self.out.is_dir() else {"?"}
-            if not existed and leftover <= {LOCK_FILE}:
+            if made and leftover <= {LOCK_FILE}:
                 shutil.rmtree(self.out, ignore_errors=True)
+                for folder in made[1:]:
+                    with contextlib.suppress(OSError):
+                        folder.rmdir()  # only while empty
             raise
 
     def _setup(self, config: TrainConfig, resume: bool) -> None:
