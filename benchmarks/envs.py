@@ -10,7 +10,7 @@ speed     1. ``collect`` frames/s with both 64 px cameras and state-only (``imag
              plain ``MetaWorldEnv`` episode loops (reset + steps) on the same tasks, in one run:
              the ratio is the runner's overhead (batching, noise, observations, bookkeeping).
 profiles  success rate and mean episode length of the scripted expert under each corruption
-          profile, per task and per suite (the README table; the ranks in arfm.envs.profiles).
+          profile, per task and per suite (the table of docs/benchmark.md; the ranks in arfm.envs.profiles).
 lengths   the clean expert's mean successful episode length per task on the collection seeds of
           base seed 0, as the CLEAN_EXPERT_MEAN_LENGTH dict of arfm.envs.suites.
 """

@@ -8,7 +8,7 @@ training return-to-go as the prompt and with the policy's own prediction, and re
 distances between them relative to the mean distance between chunks of different observations
 (normalised action units), the flow loss with the true labels against labels shuffled across
 the batch, and the conditioning magnitude (``train/cond_rms``) along training. Writes
-RUN_DIR/probe.json. The README's ReinboT figures: results/reinbot/*.json.
+RUN_DIR/probe.json. The ReinboT figures of docs/results.md: results/reinbot/*.json.
 """
 
 import dataclasses

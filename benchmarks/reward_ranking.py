@@ -3,7 +3,7 @@
 ``measure`` labels a collected dataset with the ``paper`` preset, then with the ``default``
 preset (leaving the default labels in place, as ``arfm bench`` uses them), and keeps the
 ranking section of each run's ``arfm_labels.json`` under ``results/rewards/``. ``table`` prints
-the README's table from those files alone::
+the table of docs/rewards.md from those files alone::
 
     .venv/bin/python benchmarks/reward_ranking.py measure --dataset runs/bench12/data/goal --suite goal
     .venv/bin/python benchmarks/reward_ranking.py table

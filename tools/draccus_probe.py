@@ -5,7 +5,7 @@ option spellings arfm documents (comma-separated lists, ``none`` for an unset op
 number-or-``auto`` union) with draccus and with arfm.config, on the same frozen dataclass, and
 prints what each makes of them. Measured with draccus 0.11.6 (the version requirements.lock pins):
 draccus turns ``--tasks door-lock-v3`` into a tuple of single characters without an error, so a
-typo-free command would silently train on no task at all; that is the reason (see README,
+typo-free command would silently train on no task at all; that is the reason (see docs/design.md,
 "Command line").
 """
 

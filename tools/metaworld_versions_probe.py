@@ -11,7 +11,7 @@ once with the project's environment and once with the other release unpacked fir
     PYTHONPATH=/tmp/mw300/x .venv/bin/python tools/metaworld_versions_probe.py record /tmp/mw300.npz
     .venv/bin/python tools/metaworld_versions_probe.py compare /tmp/mw311.npz /tmp/mw300.npz
 
-Measured (README, "Installing beside LeRobot"): metaworld 3.0.0 on MuJoCo 3.3.0 gives
+Measured (docs/lerobot.md, "Installing beside LeRobot"): metaworld 3.0.0 on MuJoCo 3.3.0 gives
 bit-identical states, images and successes, and differs only in the reward of
 button-press-topdown-wall-v3; MuJoCo 3.3.7 (the same way, `pip download mujoco==3.3.7`) changes
 the states of every task (by up to 1e-2) and a success flag.

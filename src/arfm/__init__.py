@@ -1,7 +1,7 @@
 """arfm: Adaptive Reinforced Flow Matching for vision-language-action flow policies.
 
 ``arfm.core`` is the self-contained mathematics (importable by any training loop); the rest of
-the package is the pipeline around it (see DESIGN.md).
+the package is the pipeline around it (see docs/design.md).
 """
 
 from importlib.metadata import PackageNotFoundError, version

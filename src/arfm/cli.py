@@ -1,4 +1,4 @@
-"""The ``arfm`` command: thin entry points over the library (DESIGN.md).
+"""The ``arfm`` command: thin entry points over the library (docs/design.md).
 
 Subcommands are registered in ``_SUBCOMMANDS``; each is a (help, add_arguments, run) triple, so
 that a later stage (collect, label, train, eval, bench) adds one entry and nothing else here.

@@ -1,4 +1,4 @@
-"""Frozen, nested dataclass configs <-> command-line options and JSON (DESIGN.md, house style 4).
+"""Frozen, nested dataclass configs <-> command-line options and JSON (docs/design.md).
 
 A config is a frozen dataclass whose fields are documented by a string literal right below them
 (an attribute docstring). ``add_arguments`` turns every leaf field of a nested config into an

@@ -8,7 +8,7 @@ from arfm.data.labels import LABELS_FILE, SUMMARY_FILE, LabelTable
 pytestmark = pytest.mark.lerobot
 
 
-def test_label_help_lists_the_issue_options(capsys):
+def test_label_help_lists_every_labelling_option(capsys):
     with pytest.raises(SystemExit):
         main(["label", "--help"])
     out = capsys.readouterr().out

@@ -135,7 +135,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
     # step limit of up to 500: 80 episodes of `long` took 100 s in one process); n_action_steps
     # 5, which lifted every run over the preset's 10 on evaluation seed 1 (results/object-oracle/,
     # not the bench's states). Measured since: at 2000 steps rwr and arfm do not beat fm on goal
-    # (arfm leads fm by 11.7 points at 4000 steps, trails by 4.6 at 2000; README, "Ablation"), so
+    # (arfm leads fm by 11.7 points at 4000 steps, trails by 4.6 at 2000; docs/results.md, "Ablation"), so
     # this preset resolves the oracle gap, not the weighted methods.
     "state-lgo": BenchPreset(
         suites=("long", "goal", "object"),

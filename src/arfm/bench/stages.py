@@ -301,7 +301,7 @@ def label_settings(config: dict) -> dict:
     """The settings of a LabelConfig dict that decide the labels (the labels' own record of
     their config, or the one wanted): two label tables with equal settings on one dataset are
     equal. A record written before a field existed gets that field's default (a new option
-    whose default labels as before does not make old labels look stale)."""
+    whose default leaves the labels unchanged does not make existing labels look stale)."""
     from arfm.config import from_dict, to_dict
     from arfm.rewards.config import LabelConfig
 

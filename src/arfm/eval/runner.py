@@ -1,4 +1,4 @@
-"""The evaluation runner: ``Runner(config).run(policy) -> dict`` (docs/benchmark.md, DESIGN.md style 10).
+"""The evaluation runner: ``Runner(config).run(policy) -> dict`` (docs/benchmark.md).
 
 Episode e of task i (e < episodes_per_task) starts from the initial state of
 :func:`arfm.envs.seeds.evaluation_state_seed` (seed, e): the same fixed states for every policy

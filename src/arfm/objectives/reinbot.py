@@ -1,4 +1,4 @@
-"""ReinboT on the flow model (the README's ReinboT section; the paper's "Code Appendix"; ReinboT, Zhang et al. 2025).
+"""ReinboT on the flow model (docs/training.md, "The ReinboT baseline"; the paper's "Code Appendix"; ReinboT, Zhang et al. 2025).
 
 ReinboT predicts the return-to-go it can expect from an observation and conditions the actions
 on that prediction. On a flow policy the training loss has two terms:

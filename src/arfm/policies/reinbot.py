@@ -1,5 +1,5 @@
 """ReinboT on pi0_mini: return-to-go tokens, an expectile head and a return-conditioned action
-expert (the README's ReinboT section).
+expert (docs/training.md, "The ReinboT baseline").
 
 The paper's flow version of ReinboT ("Code Appendix"): learnable tokens spliced into the action
 expert regress the return-to-go (RTG) by expectile regression, and a Flamingo-style gate fuses

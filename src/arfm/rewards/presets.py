@@ -61,7 +61,7 @@ episode successful or not). docs/rewards.md gives the account for users.
     so they earn no similarity credit: each of the seven terms at its floor, the cost -1.
     Successful episodes, and so every episode of demonstration-only data (LIBERO), are
     untouched, and so are the failure cost F and the bound of (c) (every reward is still <= 0).
-    ``--reward.failed_last_frame_goal true`` labels as before (e).
+    ``--reward.failed_last_frame_goal true`` labels without (e).
 
 The per-frame success time is the first frame with ``next.success`` where the dataset has the
 column, else the last frame of a successful episode.

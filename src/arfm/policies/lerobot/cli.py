@@ -36,7 +36,7 @@ class PluginOptions:
     target_ess: float = SOLVER.target_ess
     """lam auto: the ESS fraction of softmax(alpha R) an average batch gets."""
     upgrade: str = ""
-    """Instead of converting: rewrite this folder's config.json and train_config.json (one that arfm lerobot-plugin or lerobot-train wrote before 2026-12, with the flat --policy.arfm_<name> fields) into today's nested --policy.arfm section, in place."""
+    """Instead of converting: rewrite this folder's config.json and train_config.json (one holding the flat --policy.arfm_<name> fields) into today's nested --policy.arfm section, in place."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,4 +1,4 @@
-"""Named presets for whole training runs, one small file each (openpi's _CONFIGS, DESIGN.md).
+"""Named presets for whole training runs, one small file each (as openpi's _CONFIGS; docs/training.md).
 
 Each preset documents its values; a preset for training the small built-in policy from scratch
 uses a larger learning rate than the paper's fine-tuning values (every preset documents its own: docs/benchmark.md).
