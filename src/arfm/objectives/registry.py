@@ -34,7 +34,7 @@ class MethodSpec:
     profiles: tuple[str, ...] = ()
     """Train on these recorded corruption profiles only (fm_oracle)."""
     policy: str = "pi0_mini"
-    """The built-in policy it trains: pi0_mini, or reinbot (pi0_mini's ReinboT variant)."""
+    """The built-in policy it trains: pi0_mini, or a variant of it (reinbot, recap)."""
     lerobot: bool = True
     """Available with LeRobot's policies (arfm train --policy.type lerobot:..., the lerobot-train
     plugin)."""
@@ -72,6 +72,16 @@ METHODS: dict[str, MethodSpec] = {
             "predicted one at inference; uniform weights",
             lambda c: ReinboTFlowMatching(),
             policy="reinbot",
+            lerobot=False,
+            plugin=False,
+        ),
+        MethodSpec(
+            "recap",
+            "a RECAP-style baseline (pi*0.6): the actions conditioned on an improvement indicator "
+            "1[R* > eps_task] (the top 30% of each task's frames), dropped at random in training, "
+            "1 at inference with classifier-free guidance; uniform weights",
+            lambda c: FlowMatching(name="recap"),
+            policy="recap",
             lerobot=False,
             plugin=False,
         ),

@@ -23,7 +23,10 @@ A policy that trains on per-frame labels of ``arfm label`` (:mod:`arfm.data.labe
 columns in a class attribute ``label_columns`` (e.g. ``("rtg",)``); the loop then puts each
 column, looked up by the frames' ``index``, into the batch under its name ([B], dataset units),
 and passes the column's mean and std over the training selection to ``normalizer.set_stats``
-with the dataset's feature statistics. Policies without the attribute need no labels.
+with the dataset's feature statistics. Policies without the attribute need no labels. A policy
+that needs more of its label columns than their mean and std (RECAP's per-task thresholds) defines
+``fit_labels(columns, task_index)``, which the loop calls once with each column and the task index
+of every frame of the training selection ([N] each).
 
 ``config.json`` of ``save_pretrained`` names the policy's type under ``policy`` (``pi0_mini``,
 ``reinbot``); :func:`arfm.train.policy.load_pretrained` dispatches on it.

@@ -17,6 +17,7 @@ from arfm.objectives.registry import METHOD_NAMES, get_method
 from arfm.objectives.rwr import RWRConfig
 from arfm.policies.lerobot.config import LeRobotConfig
 from arfm.policies.pi0_mini import Pi0MiniConfig
+from arfm.policies.recap import RecapConfig
 from arfm.policies.reinbot import ReinboTConfig
 from arfm.train.tracking import WandbConfig
 
@@ -125,7 +126,7 @@ class ObjectiveConfig:
     """How the per-sample flow-matching losses are weighted, and what is added to them."""
 
     method: Method = "arfm"
-    """fm (pi0: uniform), fm_oracle (fm on the clean and pauses demonstrations only: an oracle reference that needs recorded corruption profiles), rwr (softmax(R / beta)), arfm (softmax(alpha* R), adaptive) or reinbot (uniform, plus ReinboT's return-to-go head and gated fusion)."""
+    """fm (pi0: uniform), fm_oracle (fm on the clean and pauses demonstrations only: an oracle reference that needs recorded corruption profiles), rwr (softmax(R / beta)), arfm (softmax(alpha* R), adaptive), reinbot (uniform, plus ReinboT's return-to-go head and gated fusion) or recap (uniform, the actions conditioned on an improvement indicator from the advantages)."""
     solver: AlphaSolverConfig = field(default_factory=AlphaSolverConfig)
     """Algorithm 1's settings (arfm)."""
     rwr: RWRConfig = field(default_factory=RWRConfig)
@@ -134,6 +135,8 @@ class ObjectiveConfig:
     """arfm's settings beside Algorithm 1's."""
     reinbot: ReinboTConfig = field(default_factory=ReinboTConfig)
     """ReinboT's RTG tokens, expectile regression and fusion (reinbot)."""
+    recap: RecapConfig = field(default_factory=RecapConfig)
+    """RECAP's improvement indicator, its dropout and the guidance weight (recap)."""
 
     @classmethod
     def migrate(cls, data: dict) -> dict:

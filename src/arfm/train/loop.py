@@ -302,6 +302,9 @@ class Trainer:
             stats = self.store.stats()
             stats.update(label_stats(self.labels, self.store.index, self.label_columns))
             policy.normalizer.set_stats(stats)
+        if hasattr(policy, "fit_labels"):  # recap: per-task thresholds of its label columns
+            columns = {c: self.labels.lookup(self.store.index, c) for c in self.label_columns}
+            policy.fit_labels(columns, self.store.task_index)
         self.ema = EMA(policy, config.optim.ema_decay) if config.optim.ema_decay else None
         optimizer = build_optimizer(policy.parameters(), config.optim)
         self.policy, self.optimizer = self.accelerator.prepare(policy, optimizer)

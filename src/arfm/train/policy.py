@@ -13,8 +13,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from arfm.objectives.registry import get_method
 from arfm.policies.lerobot.factory import is_lerobot_folder
 from arfm.policies.pi0_mini import Pi0Mini
+from arfm.policies.recap import RecapPi0Mini
 from arfm.policies.reinbot import ReinboTPi0Mini
 from arfm.train.config import TrainConfig
 
@@ -22,6 +24,7 @@ from arfm.train.config import TrainConfig
 POLICY_TYPES: dict[str, type] = {
     Pi0Mini.name: Pi0Mini,
     ReinboTPi0Mini.name: ReinboTPi0Mini,
+    RecapPi0Mini.name: RecapPi0Mini,
 }
 
 
@@ -36,8 +39,11 @@ def build_policy(
         from arfm.policies.lerobot.factory import build
 
         return build(config.lerobot, config.data.dataset, device=device, work_dir=work_dir)
-    if config.objective.method == "reinbot":
+    variant = get_method(config.objective.method).policy
+    if variant == ReinboTPi0Mini.name:
         return ReinboTPi0Mini(config.policy, config.objective.reinbot)
+    if variant == RecapPi0Mini.name:
+        return RecapPi0Mini(config.policy, config.objective.recap)
     return Pi0Mini(config.policy)
 
 

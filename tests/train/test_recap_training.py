@@ -1,0 +1,40 @@
+"""`arfm train --method recap` end to end: thresholds fitted on the training selection, the
+guidance weight saved with the checkpoint."""
+
+import torch
+
+from arfm.cli import main
+from arfm.data.labels import LabelTable
+from arfm.policies import RecapPi0Mini
+from arfm.policies.recap import task_thresholds
+from arfm.train.checkpoint import load_policy
+from arfm.train.loop import Trainer
+from tests.train.conftest import tiny_config
+
+
+def test_train_method_recap_end_to_end_and_reloads(labelled_dataset, tmp_path):
+    out = tmp_path / "run"
+    argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", "recap",
+            "--objective.recap.guidance", "1.5", "--steps", "3", "--out", str(out),
+            "--no_progress"]  # fmt: skip
+    assert main(argv) == 0
+    policy, config = load_policy(out)
+    assert type(policy) is RecapPi0Mini and config.objective.method == "recap"
+    assert policy.recap == config.objective.recap and policy.recap.guidance == 1.5
+    obs = {
+        "observation.state": torch.zeros(2, 4),
+        "observation.environment_state": torch.zeros(2, 39),
+        "task": "reach",
+    }
+    assert torch.isfinite(policy.sample_actions(obs)).all()
+
+
+def test_the_thresholds_come_from_the_training_selections_advantages(labelled_dataset, tmp_path):
+    trainer = Trainer(tiny_config(labelled_dataset, tmp_path / "run", method="recap", steps=2),
+                      progress=False)  # fmt: skip
+    model = trainer.accelerator.unwrap_model(trainer.policy)
+    labels = LabelTable.load(labelled_dataset)
+    adv = labels.lookup(trainer.store.index, "advantage")
+    expected = task_thresholds(adv, trainer.store.task_index, model.recap.positive_share)
+    assert model.thresholds == expected and len(expected) >= 2
+    trainer.fit()
