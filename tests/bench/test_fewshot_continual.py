@@ -201,7 +201,7 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     assert "| method | after G2: G | after G1+O1: G | after G1+O1: O | G NBT ↓ | Avg SR ↑ |" in text
     assert "| arfm |" in text
     assert BenchConfig(protocol="continual", preset="ci", seeds=(0,), out="x").methods == (
-        "fm", "rwr", "arfm", "reinbot",
+        "fm", "rwr", "arfm", "fm_adv", "arfm_adv", "reinbot", "recap",
     )  # fmt: skip
     assert (out / "continual_G2_G1+O1.png").stat().st_size > 0
     assert all(item["done"] for item in plan(cfg))

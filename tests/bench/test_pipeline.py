@@ -8,6 +8,7 @@ import pytest
 from arfm.bench.demo import run_demo
 from arfm.bench.protocols import BenchConfig, plan, run_bench
 from arfm.bench.stages import PipelineConfig
+from arfm.objectives.registry import PAPER_METHODS
 
 pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
@@ -62,8 +63,9 @@ def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path):
 
 def test_bench_skips_finished_runs_and_dry_run_reports_them(tmp_path, capsys):
     cfg = BenchConfig(
-        protocol="multitask", preset="ci", seeds=(0,), out=str(tmp_path / "b"), progress=False
-    )
+        protocol="multitask", preset="ci", seeds=(0,), out=str(tmp_path / "b"), progress=False,
+        methods=PAPER_METHODS,  # the others train as these do (tests/train)
+    )  # fmt: skip
     assert not any(item["done"] for item in plan(cfg))
     tables = run_bench(cfg)
     assert all(item["done"] for item in plan(cfg))

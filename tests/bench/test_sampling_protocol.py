@@ -16,8 +16,8 @@ def test_the_plan_has_every_arm_and_the_references_keep_the_other_protocols_name
     names = [d.name for d in sampling.draws()]
     assert names[:4] == ["fm", "fm_oracle", "rwr", "arfm"]  # the perturbation runs' folders
     assert set(names[4:]) == {
-        "fm-sample-episode-T0.5", "fm-sample-episode-T1", "fm-sample-frame-T1",
-        "rwr-sample-episode-T1", "arfm-sample-episode-T1",
+        "fm-sample-episode-T0.25", "fm-sample-episode-T0.5", "fm-sample-episode-T1",
+        "fm_adv", "arfm_adv",
     }  # fmt: skip
     items = [i["what"] for i in plan(cfg)]
     for name in names:
@@ -32,22 +32,16 @@ def test_methods_split_the_arms_between_processes():
         return cfg.names
 
     fm = names(("fm",))
-    assert fm == ["fm", "fm-sample-episode-T0.5", "fm-sample-episode-T1", "fm-sample-frame-T1"]
-    rest = names(("fm_oracle", "rwr", "arfm"))
-    assert set(rest) == {
-        "fm_oracle",
-        "rwr",
-        "arfm",
-        "rwr-sample-episode-T1",
-        "arfm-sample-episode-T1",
-    }
+    assert fm == ["fm", "fm-sample-episode-T0.25", "fm-sample-episode-T0.5", "fm-sample-episode-T1"]
+    rest = names(("fm_oracle", "rwr", "arfm", "fm_adv", "arfm_adv"))
+    assert set(rest) == {"fm_oracle", "rwr", "arfm", "fm_adv", "arfm_adv"}
     assert sorted(fm + rest) == sorted(names(()))  # disjoint methods: every arm once
     ablation = BenchConfig(protocol="ablation", preset="state-go", out="x", methods=("rwr",))
     assert ablation.names == ["rwr"]
 
 
 def test_arms_run_the_named_runs_first_and_unknown_names_are_refused_with_the_list():
-    arms = ("fm-sample-episode-T0.5", "arfm-sample-episode-T1")
+    arms = ("fm-sample-episode-T0.5", "arfm_adv")
     cfg = BenchConfig(protocol="sampling", preset="state-go", seeds=(0, 1), out="x", arms=arms)
     assert cfg.names == list(arms)
     trained = [i["what"] for i in plan(cfg) if i["what"].startswith("train")]
@@ -56,9 +50,9 @@ def test_arms_run_the_named_runs_first_and_unknown_names_are_refused_with_the_li
     with pytest.raises(ValueError, match=re.escape(told)):
         BenchConfig(protocol="sampling", preset="state-go", out="x", methods=("fm",),
                     arms=("fm-sample",))  # fmt: skip
-    with pytest.raises(ValueError, match="rwr-sample-episode-T1 not among"):  # not of --methods
+    with pytest.raises(ValueError, match="arfm_adv not among"):  # not of --methods
         BenchConfig(protocol="sampling", preset="state-go", out="x", methods=("fm",),
-                    arms=("rwr-sample-episode-T1",))  # fmt: skip
+                    arms=("arfm_adv",))  # fmt: skip
     few = BenchConfig(protocol="fewshot", preset="state-lgo", out="x", arms=("rwr-k10",))
     assert few.names == ["rwr-k10"]
     with pytest.raises(ValueError, match="not an option of --protocol continual"):
@@ -95,9 +89,12 @@ def test_an_arm_sets_only_how_frames_are_drawn():
     assert (data.sampling, data.sampling_unit, data.sampling_temperature) == (
         "advantage", "episode", 0.5,
     )  # fmt: skip
-    frame = train_config(by["fm-sample-frame-T1"].configure(base), "d", "fm", "o").data
-    assert (frame.sampling, frame.sampling_unit) == ("advantage", "frame")
-    assert frame.batch_size == data.batch_size == ref.data.batch_size
+    own = train_config(by["arfm_adv"].configure(base), "d", "arfm_adv", "o").data
+    assert (own.sampling, own.sampling_unit, own.sampling_temperature) == (
+        "advantage", "episode", "auto",
+    )  # fmt: skip
+    assert own.batch_size == data.batch_size == ref.data.batch_size
+    assert by["arfm_adv"].setting == "advantage sampling, episode unit, T auto"
 
 
 def _result(successes):
@@ -134,7 +131,7 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
 
     one = dataclasses.replace(cfg, out=str(ci_bench_out("one")), arms=("fm-sample-episode-T1",))
     partial = run_bench(one).read_text()
-    assert "| fm-sample-episode-T1 |" in partial and "| arfm-sample-episode-T1 |" in partial
+    assert "| fm-sample-episode-T1 |" in partial and "| arfm_adv |" in partial
     assert "Partial run" in partial
     assert (tmp_path / "s" / "sampling.png").stat().st_size > 0
     log = tmp_path / "s" / "runs" / "tiny" / "fm-sample-episode-T1" / "seed0" / "train_log.jsonl"

@@ -9,6 +9,7 @@ from arfm.objectives.registry import (
     LEROBOT_METHODS,
     METHOD_NAMES,
     METHODS,
+    PAPER_METHODS,
     PLUGIN_METHODS,
     get_method,
 )
@@ -23,11 +24,9 @@ def test_every_entry_point_offers_the_registry_s_methods():
     from arfm.train.config import Method, ObjectiveConfig
 
     assert typing.get_args(Method) == METHOD_NAMES
-    assert (
-        PipelineConfig().methods
-        == BenchConfig("multitask", "ci", (0,), "o").methods
-        == METHOD_NAMES
-    )
+    assert BenchConfig("multitask", "ci", (0,), "o").methods == METHOD_NAMES
+    assert PipelineConfig().methods == PAPER_METHODS  # the demo's comparison
+    assert set(PAPER_METHODS) < set(METHOD_NAMES)
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(["--protocol", "multitask"])
@@ -47,6 +46,11 @@ def test_the_specs_say_where_a_method_runs():
     assert get_method("reinbot").policy == "reinbot" and "reinbot" not in LEROBOT_METHODS
     assert "fm_oracle" in LEROBOT_METHODS and "fm_oracle" not in PLUGIN_METHODS
     assert all(spec.summary for spec in METHODS.values())
+    assert get_method("recap").policy == "recap" and "recap" not in LEROBOT_METHODS
+    for name in ("fm_adv", "arfm_adv"):  # the sampler's methods: train and bench, not the plugin
+        spec = get_method(name)
+        assert dict(spec.data)["sampling"] == "advantage" and name in LEROBOT_METHODS
+        assert name not in PLUGIN_METHODS
     with pytest.raises(ValueError, match="unknown method 'ppo'; the methods are fm, fm_oracle"):
         get_method("ppo")
 

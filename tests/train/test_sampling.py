@@ -1,12 +1,14 @@
 """Advantage sampling: the distribution, the draws, and a training run that uses it."""
 
 import dataclasses
+import json
 import math
 
 import pytest
 import torch
 from safetensors.torch import load_file
 
+from arfm.cli import main
 from arfm.train.checkpoint import resolve_checkpoint
 from arfm.train.config import DataConfig
 from arfm.train.loop import Trainer, TrainingError
@@ -163,3 +165,25 @@ def test_advantage_sampling_needs_labels(tmp_path):
     root = make_metaworld_like(tmp_path / "ds", episodes=4, length=12)
     with pytest.raises(TrainingError, match=r"--data\.sampling advantage needs labels"):
         Trainer(_sampling_config(root, tmp_path / "run", 2), progress=False)
+
+
+@pytest.mark.parametrize("method", ["fm_adv", "arfm_adv"])
+def test_the_sampler_methods_train_with_their_sampler_and_record_it(
+    labelled_dataset, tmp_path, method
+):
+    """--method fm_adv / arfm_adv draw episodes by advantage at the data's temperature (logged)
+    and record those settings; arfm_adv also weights the batch (its ESS below 1)."""
+    out = tmp_path / method
+    argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", method,
+            "--steps", "3", "--out", str(out), "--no_progress"]  # fmt: skip
+    assert main(argv) == 0
+    saved = json.loads((out / "train_config.json").read_text())["data"]
+    assert (saved["sampling"], saved["sampling_unit"], saved["sampling_temperature"]) == (
+        "advantage", "episode", "auto",
+    )  # fmt: skip
+    rows = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
+    assert all(
+        0 < r["train/sampled_frac"] < 1 and r["train/sampling_temperature"] > 0 for r in rows
+    )
+    weighted = any(r["train/ess_frac"] < 1 - 1e-6 for r in rows)
+    assert weighted == (method == "arfm_adv")

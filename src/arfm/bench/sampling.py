@@ -8,10 +8,9 @@ exp(R* / T) (``arfm train --data.sampling advantage``; each task keeps its share
 so that every frame of a batch is a good one and the batch stays whole. The arms:
 
     references   fm, fm_oracle, rwr, arfm                 (the perturbation protocol's runs)
-    sampling     fm  + advantage sampling, episode unit, T in TEMPERATURES
-                 fm  + advantage sampling, frame unit, T = 1
-                 rwr + advantage sampling, episode unit, T = 1  (both places at once)
-                 arfm + advantage sampling, episode unit, T = 1
+    sampling     fm + advantage sampling, episode unit, T in TEMPERATURES (fixed)
+                 fm_adv, arfm_adv: the registry's sampler methods, episode unit, T chosen from
+                 the data for the target effective share (both places at once for arfm_adv)
     noise        sigma in {0, 0.2}
     suite        the bench preset's first suite
 
@@ -29,8 +28,9 @@ from pathlib import Path
 
 from arfm.bench import stages
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool
+from arfm.objectives.registry import get_method
 
-TEMPERATURES = (0.5, 1.0)
+TEMPERATURES = (0.25, 0.5, 1.0)
 NOISE = (0.0, 0.2)
 
 
@@ -56,6 +56,11 @@ class Draw:
 
     @property
     def setting(self) -> str:
+        own = dict(get_method(self.method).data)  # a sampler method's own settings
+        if own:
+            return (
+                f"advantage sampling, {own['sampling_unit']} unit, T {own['sampling_temperature']}"
+            )
         if self.unit is None:
             return "uniform batches (reference)"
         return f"advantage sampling, {self.unit} unit, T = {self.temperature:g}"
@@ -64,11 +69,7 @@ class Draw:
 def draws() -> list[Draw]:
     out = [Draw(m, m) for m in ("fm", "fm_oracle", "rwr", "arfm")]
     out += [Draw(f"fm-sample-episode-T{t:g}", "fm", "episode", t) for t in TEMPERATURES]
-    out += [
-        Draw("fm-sample-frame-T1", "fm", "frame", 1.0),
-        Draw("rwr-sample-episode-T1", "rwr", "episode", 1.0),
-        Draw("arfm-sample-episode-T1", "arfm", "episode", 1.0),
-    ]
+    out += [Draw(m, m) for m in ("fm_adv", "arfm_adv")]
     return out
 
 

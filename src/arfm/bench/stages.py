@@ -23,7 +23,7 @@ from typing import Literal
 
 from arfm.bench.report import read_result
 from arfm.io import atomic_write_json
-from arfm.objectives.registry import METHOD_NAMES, check_methods
+from arfm.objectives.registry import PAPER_METHODS, check_methods
 
 
 @dataclass(frozen=True)
@@ -44,8 +44,8 @@ class PipelineConfig:
     """Training preset (state mode; bench: flat learning rate and a warmed-up EMA, the settings of the bench and its learning curve)."""
     steps: int = 1000
     """Training steps per method."""
-    methods: tuple[str, ...] = METHOD_NAMES
-    """Methods to train and compare (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations)."""
+    methods: tuple[str, ...] = PAPER_METHODS
+    """Methods to train and compare (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations; default: the paper's methods and the oracle)."""
     lam: float | Literal["auto"] = 10.0
     """ARFM's lambda (units: loss^2 per advantage), or auto (calibrated over the run to target_ess, docs/algorithm.md); 10: the bench's calibration from training diagnostics, (4e^2 - 2e) sigma_L^2 / sigma_R with sigma_L^2 = 0.42 measured on goal data, so that alpha* is on average RWR's fixed 1 (results/bench/lambda_calibration.json); the paper's 5e-4 would pin it at alpha_min."""
     target_ess: float = 0.8

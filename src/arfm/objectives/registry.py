@@ -24,6 +24,15 @@ ORACLE_PROFILES: tuple[str, ...] = ("clean", "pauses")
 expert does (pauses only wait), known from the collection record (an oracle no real user has)."""
 
 
+ADVANTAGE_SAMPLING: tuple[tuple[str, Any], ...] = (
+    ("sampling", "advantage"),
+    ("sampling_unit", "episode"),
+    ("sampling_temperature", "auto"),
+)
+"""The sampler of the *_adv methods: episodes drawn by their mean advantage, at the temperature
+that gives the target effective share of the frames (docs/algorithm.md)."""
+
+
 @dataclass(frozen=True)
 class MethodSpec:
     name: str
@@ -39,7 +48,11 @@ class MethodSpec:
     """Available with LeRobot's policies (arfm train --policy.type lerobot:..., the lerobot-train
     plugin)."""
     plugin: bool = True
-    """Available inside lerobot-train (which reads LeRobot's data loader: no profile selection)."""
+    """Available inside lerobot-train (which reads LeRobot's data loader: no profile selection,
+    no advantage sampling)."""
+    data: tuple[tuple[str, Any], ...] = ()
+    """DataConfig fields the method sets (advantage sampling), as (name, value) pairs; they
+    replace the run's own values of those fields."""
 
 
 METHODS: dict[str, MethodSpec] = {
@@ -66,6 +79,24 @@ METHODS: dict[str, MethodSpec] = {
             lambda c: AdaptiveReinforcedFlowMatching(c.solver, c.arfm.paper_exp_energy),
         ),
         MethodSpec(
+            "fm_adv",
+            "fm on batches drawn by advantage sampling: each episode in proportion to "
+            "exp(mean R* / T), T chosen from the data so that the sampler draws from "
+            "--data.sampling_target_share (0.3) of the frames; uniform weights",
+            lambda c: FlowMatching(name="fm_adv"),
+            plugin=False,
+            data=ADVANTAGE_SAMPLING,
+        ),
+        MethodSpec(
+            "arfm_adv",
+            "arfm's weights on batches drawn by advantage sampling (as fm_adv)",
+            lambda c: AdaptiveReinforcedFlowMatching(
+                c.solver, c.arfm.paper_exp_energy, name="arfm_adv"
+            ),
+            plugin=False,
+            data=ADVANTAGE_SAMPLING,
+        ),
+        MethodSpec(
             "reinbot",
             "ReinboT on the flow model: return-to-go tokens with an expectile head (m = 0.9); "
             "the actions are trained conditioned on the labelled return and prompted with the "
@@ -88,6 +119,9 @@ METHODS: dict[str, MethodSpec] = {
     )
 }
 METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
+PAPER_METHODS: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
+"""The paper's comparison (pi0's fm, RWR, ReinboT, ARFM) and the oracle reference: what `arfm
+demo` trains unless told otherwise."""
 PLUGIN_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.plugin)
 LEROBOT_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.lerobot)
 

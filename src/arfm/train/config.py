@@ -6,6 +6,7 @@ documented by the string under it. Presets (:mod:`arfm.train.presets`) fill in w
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -211,6 +212,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         spec = get_method(self.objective.method)
+        if spec.data:  # the method's sampler (fm_adv, arfm_adv), in the config it records
+            object.__setattr__(self, "data", dataclasses.replace(self.data, **dict(spec.data)))
         if spec.profiles and self.data.profiles not in ((), spec.profiles):
             raise ValueError(
                 f"--method {spec.name} trains on the profiles {','.join(spec.profiles)}; "
