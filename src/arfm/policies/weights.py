@@ -56,7 +56,7 @@ def shapes(path: str | Path) -> dict[str, tuple[int, ...]]:
     _require(path)
     try:
         with safe_open(str(path), framework="pt") as f:
-            return {key: tuple(f.get_slice(key).get_shape()) for key in f}
+            return {key: tuple(f.get_slice(key).get_shape()) for key in f.keys()}
     except Exception as err:
         raise _unreadable(path, err) from None
 
