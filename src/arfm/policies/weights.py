@@ -56,7 +56,8 @@ def shapes(path: str | Path) -> dict[str, tuple[int, ...]]:
     _require(path)
     try:
         with safe_open(str(path), framework="pt") as f:
-            return {key: tuple(f.get_slice(key).get_shape()) for key in f.keys()}
+            names = f.keys()  # safe_open is not iterable
+            return {key: tuple(f.get_slice(key).get_shape()) for key in names}
     except Exception as err:
         raise _unreadable(path, err) from None
 
