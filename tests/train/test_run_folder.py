@@ -226,12 +226,22 @@ def test_ctrl_c_prints_a_line_not_a_traceback_and_the_run_resumes(labelled_datas
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "arfm", "train", "--preset", "tiny", "--no_progress"]
     cmd += ["--dataset", str(labelled_dataset), "--out", str(out), "--run.save_every", "3"]
-    proc = subprocess.Popen([*cmd, "--steps", "100000"], stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (out / "checkpoints" / "last").exists() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    # SIGINT at its default in the child: a shell without job control (CI started in the
+    # background) hands its children SIGINT ignored, and Python keeps it so.
+    proc = subprocess.Popen(
+        [*cmd, "--steps", "100000"],
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoints" / "last").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:  # a run that did not stop must not train on after the test
+        proc.kill()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert not list((out / "checkpoints").glob(".*tmp*"))  # no half-written checkpoint
