@@ -2,7 +2,9 @@ import shutil
 import subprocess
 import sys
 
-from arfm.cli import main
+import pytest
+
+from arfm.cli import _SUBCOMMANDS, main
 
 
 def test_help_lists_the_subcommands(capsys):
@@ -35,20 +37,22 @@ def test_env_reports_versions(capsys):
     assert "torch" in out and "lerobot" in out
 
 
-def test_help_builds_only_the_chosen_command():
-    """`arfm label --help` (and collect, eval, libero) answer without importing torch, LeRobot
-    or MuJoCo: only the chosen command's parser is built."""
+@pytest.mark.parametrize("command", [None, *_SUBCOMMANDS])
+def test_help_imports_no_torch_lerobot_or_simulator(command):
+    """`arfm --help` and `arfm CMD --help` for every command answer without importing torch,
+    LeRobot or MuJoCo: only the chosen command's parser is built, from settings modules that
+    need none of them (benchmarks/cli_startup.py times it)."""
+    argv = [command, "--help"] if command else ["--help"]
     code = (
         "import sys\n"
         "from arfm.cli import main\n"
-        "for command in ('label', 'collect', 'eval', 'libero'):\n"
-        "    try:\n"
-        "        main([command, '--help'])\n"
-        "    except SystemExit as done:\n"
-        "        assert done.code == 0\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit as done:\n"
+        "    assert done.code == 0\n"
         "print(sorted(m for m in ('torch', 'lerobot', 'mujoco', 'metaworld') if m in sys.modules))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().splitlines()[-1] == "[]"
-    assert "usage: arfm label" in result.stdout and "usage: arfm libero" in result.stdout
+    assert f"usage: arfm {command or ''}".strip() in result.stdout

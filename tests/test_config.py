@@ -108,8 +108,7 @@ def test_invalid_values_are_refused_at_construction():
 
 
 def test_a_config_saved_with_the_flat_objective_fields_loads_and_the_old_options_work():
-    from arfm.objectives.arfm import ARFMConfig
-    from arfm.objectives.rwr import RWRConfig
+    from arfm.objectives.settings import ARFMConfig, RWRConfig
 
     want = TrainConfig(
         objective=dataclasses.replace(

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from arfm.core.alpha import AlphaSolverConfig, objective_j, solve_alpha, stationarity_f
+from arfm.core.alpha import objective_j, solve_alpha, stationarity_f
+from arfm.core.settings import AlphaSolverConfig
 
 ALPHA_MIN, ALPHA_MAX = 0.01, 5.0
 

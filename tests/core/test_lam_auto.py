@@ -5,8 +5,9 @@ import math
 import pytest
 import torch
 
-from arfm.core.alpha import AlphaSolverConfig, solve_alpha_from_moments, stationarity_f
-from arfm.core.lam_auto import LamCalibrator, auto_constant
+from arfm.core.alpha import solve_alpha_from_moments, stationarity_f
+from arfm.core.lam_auto import LamCalibrator
+from arfm.core.settings import AlphaSolverConfig, auto_constant
 from arfm.core.weights import arfm_weights
 from arfm.objectives import AdaptiveReinforcedFlowMatching
 

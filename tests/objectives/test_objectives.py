@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from arfm.core.alpha import AlphaSolverConfig, objective_j
+from arfm.core.alpha import objective_j
+from arfm.core.settings import AlphaSolverConfig
 from arfm.objectives import (
     AdaptiveReinforcedFlowMatching,
     FlowMatching,

@@ -69,7 +69,7 @@ def test_the_plugin_section_nests_the_objectives_own_configs():
     )
     assert section["solver"] is objective["solver"] and section["rwr"] is objective["rwr"]
     # with LeRobot's solver defaults (lambda auto), as arfm train gives a LeRobot policy
-    from arfm.core.alpha import LEROBOT_SOLVER
+    from arfm.core.settings import LEROBOT_SOLVER
 
     expected = ObjectiveConfig(method="rwr", solver=LEROBOT_SOLVER)
     assert PluginObjective(method="rwr").objective() == expected

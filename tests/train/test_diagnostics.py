@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from arfm.core.alpha import AlphaSolverConfig
+from arfm.core.settings import AlphaSolverConfig
 from arfm.train.diagnostics import DIAGNOSTICS_FILE, RunMonitor, WeightingMonitor
 from tests.train.conftest import tiny_config
 

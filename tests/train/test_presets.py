@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from arfm.core.alpha import LEROBOT_SOLVER
+from arfm.core.settings import LEROBOT_SOLVER
 
 
 def config_of(*argv):

@@ -8,6 +8,11 @@ No I/O, no LeRobot, nothing else of arfm. Modules:
 - :mod:`arfm.core.lam_auto` lambda from a target ESS fraction (``lam="auto"``), its running state
 - :mod:`arfm.core.weights`  uniform (fm), fixed-alpha (rwr) and adaptive (arfm) weights
 - :mod:`arfm.core.reduce`   the one masked, weighted reduction of per-sample losses
+- :mod:`arfm.core.settings` the solver's settings and constants, importable without torch
+- :mod:`arfm.core.lazy`     package namespaces that import a name's module on first use
+
+The names below are imported when first used, so that ``import arfm.core.settings`` (which the
+command line reads for its options) does not load torch.
 
 A training step with ARFM, in any loop::
 
@@ -19,28 +24,25 @@ With ``lam="auto"`` pass ``calibrator=LamCalibrator(target_ess=0.8)`` (one per r
 with it: it holds running means of the batch statistics).
 """
 
-from arfm.core.alpha import AlphaSolverConfig, objective_j, solve_alpha
-from arfm.core.flow import euler_integrate, interpolate, sample_time, target_velocity
-from arfm.core.lam_auto import LamCalibrator
-from arfm.core.reduce import masked_mean, per_sample_mse, weighted_loss
-from arfm.core.returns import leave_one_out_advantage, return_to_go
-from arfm.core.weights import arfm_weights, fixed_alpha_weights, uniform_weights
+from arfm.core.lazy import exports
 
-__all__ = [
-    "AlphaSolverConfig",
-    "LamCalibrator",
-    "arfm_weights",
-    "euler_integrate",
-    "fixed_alpha_weights",
-    "interpolate",
-    "leave_one_out_advantage",
-    "masked_mean",
-    "objective_j",
-    "per_sample_mse",
-    "return_to_go",
-    "sample_time",
-    "solve_alpha",
-    "target_velocity",
-    "uniform_weights",
-    "weighted_loss",
-]
+_NAMES = {
+    "AlphaSolverConfig": "arfm.core.settings",
+    "LamCalibrator": "arfm.core.lam_auto",
+    "arfm_weights": "arfm.core.weights",
+    "euler_integrate": "arfm.core.flow",
+    "fixed_alpha_weights": "arfm.core.weights",
+    "interpolate": "arfm.core.flow",
+    "leave_one_out_advantage": "arfm.core.returns",
+    "masked_mean": "arfm.core.reduce",
+    "objective_j": "arfm.core.alpha",
+    "per_sample_mse": "arfm.core.reduce",
+    "return_to_go": "arfm.core.returns",
+    "sample_time": "arfm.core.flow",
+    "solve_alpha": "arfm.core.alpha",
+    "target_velocity": "arfm.core.flow",
+    "uniform_weights": "arfm.core.weights",
+    "weighted_loss": "arfm.core.reduce",
+}
+__all__ = sorted(_NAMES)
+__getattr__, __dir__ = exports(__name__, _NAMES)

@@ -19,11 +19,11 @@ D_a action dimension.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
 
 import torch
 
-TimeDistribution = Literal["beta", "uniform"]
+from arfm.core.settings import TimeDistribution
+
 TIME_DISTRIBUTIONS: tuple[str, ...] = ("beta", "uniform")
 
 #: pi0's Beta(1.5, 1) time distribution, squeezed into [T_MIN, 1] so that t never reaches 0.

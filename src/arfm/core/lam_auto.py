@@ -38,19 +38,9 @@ run, so that a resumed run is bit-identical.
 
 from __future__ import annotations
 
-import math
-
 import torch
 
-LAM_AUTO = "auto"
-
-
-def auto_constant(target_ess: float) -> float:
-    """c_e = 4 sqrt(x) e^{2x} - 2 sqrt(x) e^x at x = -ln(target_ess)."""
-    if not 0 < target_ess < 1:
-        raise ValueError(f"target_ess must be in (0, 1), got {target_ess}")
-    x = -math.log(target_ess)
-    return 2 * math.sqrt(x) * math.exp(x) * (2 * math.exp(x) - 1)
+from arfm.core.settings import auto_constant
 
 
 class LamCalibrator(torch.nn.Module):

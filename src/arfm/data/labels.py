@@ -21,14 +21,17 @@ import hashlib
 import json
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import torch
 
 from arfm.data.episodes import DatasetMeta, open_dataset, read_columns
 from arfm.io import atomic_write
+
+if TYPE_CHECKING:  # torch is imported where tensors are made: the file names here need none
+    import torch
 
 LABELS_FILE = "arfm_labels.parquet"
 SUMMARY_FILE = "arfm_labels.json"
@@ -208,6 +211,8 @@ class LabelTable:
         return len(self.index)
 
     def _on(self, device: torch.device, column: str) -> tuple[torch.Tensor, torch.Tensor]:
+        import torch
+
         key = (str(device), column)
         if key not in self._device_cache:
             if column not in self.columns:
@@ -223,6 +228,8 @@ class LabelTable:
         Computed on ``index``'s device. Raises ``KeyError`` for an index the table lacks (this
         check reads one flag back from the device).
         """
+        import torch
+
         idx = torch.as_tensor(index)
         if idx.is_floating_point() or idx.dtype == torch.bool:
             raise TypeError(f"frame indices must be integers, got {idx.dtype}")

@@ -1,15 +1,13 @@
 """Training objectives, one file each: fm (pi0), rwr, arfm, reinbot. See :mod:`arfm.objectives.base`."""
 
-from arfm.objectives.arfm import AdaptiveReinforcedFlowMatching
-from arfm.objectives.base import Objective
-from arfm.objectives.fm import FlowMatching
-from arfm.objectives.reinbot import ReinboTFlowMatching
-from arfm.objectives.rwr import RewardWeightedRegression
+from arfm.core.lazy import exports
 
-__all__ = [
-    "AdaptiveReinforcedFlowMatching",
-    "FlowMatching",
-    "Objective",
-    "ReinboTFlowMatching",
-    "RewardWeightedRegression",
-]
+_NAMES = {
+    "AdaptiveReinforcedFlowMatching": "arfm.objectives.arfm",
+    "FlowMatching": "arfm.objectives.fm",
+    "Objective": "arfm.objectives.base",
+    "ReinboTFlowMatching": "arfm.objectives.reinbot",
+    "RewardWeightedRegression": "arfm.objectives.rwr",
+}
+__all__ = sorted(_NAMES)
+__getattr__, __dir__ = exports(__name__, _NAMES)

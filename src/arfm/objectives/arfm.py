@@ -17,17 +17,9 @@ from dataclasses import asdict, dataclass, field
 
 import torch
 
-from arfm.core.alpha import AlphaSolverConfig
-from arfm.core.lam_auto import LAM_AUTO, LamCalibrator
+from arfm.core.lam_auto import LamCalibrator
+from arfm.core.settings import LAM_AUTO, AlphaSolverConfig
 from arfm.core.weights import arfm_weights
-
-
-@dataclass(frozen=True)
-class ARFMConfig:
-    """arfm's settings beside Algorithm 1's (``--objective.arfm.paper_exp_energy``)."""
-
-    paper_exp_energy: bool = False
-    """Weight by softmax(alpha* exp(R)) as Algorithm 2 prints it instead of softmax(alpha* R) (docs/algorithm.md calls it a typo)."""
 
 
 @dataclass(frozen=True)

@@ -11,13 +11,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from arfm.objectives.arfm import AdaptiveReinforcedFlowMatching
-from arfm.objectives.base import Objective
-from arfm.objectives.fm import FlowMatching
-from arfm.objectives.reinbot import ReinboTFlowMatching
-from arfm.objectives.rwr import RewardWeightedRegression
+if TYPE_CHECKING:
+    from arfm.objectives.base import Objective
 
 ORACLE_PROFILES: tuple[str, ...] = ("clean", "pauses")
 """The demonstrations fm_oracle keeps: the corruption profiles whose experts move as the clean
@@ -55,44 +52,74 @@ class MethodSpec:
     replace the run's own values of those fields."""
 
 
+# The objectives are built by functions that import their module when called: the registry (its
+# names, help texts, defaults) is read by every command's --help, which must not load torch.
+def _fm(name: str = "fm") -> Callable[[Any], Objective]:
+    def build(c: Any) -> Objective:
+        from arfm.objectives.fm import FlowMatching
+
+        return FlowMatching(name=name)
+
+    return build
+
+
+def _rwr(c: Any) -> Objective:
+    from arfm.objectives.rwr import RewardWeightedRegression
+
+    return RewardWeightedRegression(beta=c.rwr.beta)
+
+
+def _arfm(name: str = "arfm") -> Callable[[Any], Objective]:
+    def build(c: Any) -> Objective:
+        from arfm.objectives.arfm import AdaptiveReinforcedFlowMatching
+
+        return AdaptiveReinforcedFlowMatching(c.solver, c.arfm.paper_exp_energy, name=name)
+
+    return build
+
+
+def _reinbot(c: Any) -> Objective:
+    from arfm.objectives.reinbot import ReinboTFlowMatching
+
+    return ReinboTFlowMatching()
+
+
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
-        MethodSpec("fm", "plain flow matching (pi0): uniform weights", lambda c: FlowMatching()),
+        MethodSpec("fm", "plain flow matching (pi0): uniform weights", _fm()),
         MethodSpec(
             "fm_oracle",
             "an oracle reference, not a method: fm on the clean and pauses demonstrations only, "
             "selected by the corruption profiles the collector recorded (which no real dataset "
             "records); the room between fm and it is what a quality signal can win",
-            lambda c: FlowMatching(name="fm_oracle"),
+            _fm("fm_oracle"),
             profiles=ORACLE_PROFILES,
             plugin=False,
         ),
         MethodSpec(
             "rwr",
             "reward-weighted regression: softmax(R*/beta) with a fixed temperature beta",
-            lambda c: RewardWeightedRegression(beta=c.rwr.beta),
+            _rwr,
         ),
         MethodSpec(
             "arfm",
             "ARFM: softmax(alpha* R*), alpha* from Algorithm 1 every step",
-            lambda c: AdaptiveReinforcedFlowMatching(c.solver, c.arfm.paper_exp_energy),
+            _arfm(),
         ),
         MethodSpec(
             "fm_adv",
             "fm on batches drawn by advantage sampling: each episode in proportion to "
             "exp(mean R* / T), T chosen from the data so that the sampler draws from "
             "--data.sampling_target_share (0.3) of the frames; uniform weights",
-            lambda c: FlowMatching(name="fm_adv"),
+            _fm("fm_adv"),
             plugin=False,
             data=ADVANTAGE_SAMPLING,
         ),
         MethodSpec(
             "arfm_adv",
             "arfm's weights on batches drawn by advantage sampling (as fm_adv)",
-            lambda c: AdaptiveReinforcedFlowMatching(
-                c.solver, c.arfm.paper_exp_energy, name="arfm_adv"
-            ),
+            _arfm("arfm_adv"),
             plugin=False,
             data=ADVANTAGE_SAMPLING,
         ),
@@ -101,7 +128,7 @@ METHODS: dict[str, MethodSpec] = {
             "ReinboT on the flow model: return-to-go tokens with an expectile head (m = 0.9); "
             "the actions are trained conditioned on the labelled return and prompted with the "
             "predicted one at inference; uniform weights",
-            lambda c: ReinboTFlowMatching(),
+            _reinbot,
             policy="reinbot",
             lerobot=False,
             plugin=False,
@@ -111,7 +138,7 @@ METHODS: dict[str, MethodSpec] = {
             "a RECAP-style baseline (pi*0.6): the actions conditioned on an improvement indicator "
             "1[R* > eps_task] (the top 30% of each task's frames), dropped at random in training, "
             "1 at inference with classifier-free guidance; uniform weights",
-            lambda c: FlowMatching(name="recap"),
+            _fm("recap"),
             policy="recap",
             lerobot=False,
             plugin=False,

@@ -14,14 +14,6 @@ from arfm.core.weights import fixed_alpha_weights, weight_stats
 
 
 @dataclass(frozen=True)
-class RWRConfig:
-    """rwr's settings (``--objective.rwr.beta``)."""
-
-    beta: float = 1.0
-    """Temperature beta: weights softmax(R / beta), i.e. a fixed alpha = 1 / beta (1 on standardised advantages is their standard deviation)."""
-
-
-@dataclass(frozen=True)
 class RewardWeightedRegression:
     beta: float = 1.0
     """Temperature; 1 on standardised advantages is their standard deviation."""

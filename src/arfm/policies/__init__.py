@@ -1,17 +1,16 @@
 """Flow policies behind one protocol (:class:`FlowPolicy`): the built-in pi0_mini and its
 ReinboT and RECAP-style variants."""
 
-from arfm.policies.pi0_mini import Pi0Mini, Pi0MiniConfig
-from arfm.policies.protocol import FlowPolicy
-from arfm.policies.recap import RecapConfig, RecapPi0Mini
-from arfm.policies.reinbot import ReinboTConfig, ReinboTPi0Mini
+from arfm.core.lazy import exports
 
-__all__ = [
-    "FlowPolicy",
-    "Pi0Mini",
-    "Pi0MiniConfig",
-    "RecapConfig",
-    "RecapPi0Mini",
-    "ReinboTConfig",
-    "ReinboTPi0Mini",
-]
+_NAMES = {
+    "FlowPolicy": "arfm.policies.protocol",
+    "Pi0Mini": "arfm.policies.pi0_mini",
+    "Pi0MiniConfig": "arfm.policies.settings",
+    "RecapConfig": "arfm.policies.settings",
+    "RecapPi0Mini": "arfm.policies.recap",
+    "ReinboTConfig": "arfm.policies.settings",
+    "ReinboTPi0Mini": "arfm.policies.reinbot",
+}
+__all__ = sorted(_NAMES)
+__getattr__, __dir__ = exports(__name__, _NAMES)

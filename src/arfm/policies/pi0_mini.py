@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -32,7 +30,6 @@ from torch import nn
 
 from arfm import config as cfg_io
 from arfm.core.flow import (
-    TimeDistribution,
     euler_integrate,
     interpolate,
     sample_time,
@@ -42,85 +39,7 @@ from arfm.core.reduce import per_sample_mse
 from arfm.policies import tokenizer
 from arfm.policies.normalize import Normalizer
 from arfm.policies.protocol import FlowLoss, camera_images
-
-ObsMode = Literal["pixels", "state"]
-
-
-@dataclass(frozen=True)
-class Pi0MiniConfig:
-    """Architecture and I/O of pi0_mini."""
-
-    obs_mode: ObsMode = "state"
-    """Observations the policy reads: 'pixels' (cameras + proprio) or 'state' (39-dim state + proprio)."""
-    cameras: tuple[str, ...] = ("observation.images.corner", "observation.images.gripperPOV")
-    """Camera keys read in pixels mode, each a [B, 3, S, S] float or [B, S, S, 3] uint8 image."""
-    image_size: int = 64
-    """Side S of the (square) camera images."""
-    patch_size: int = 8
-    """Side of the image patches that become tokens ((S / patch_size)^2 tokens per camera)."""
-    state_key: str = "observation.state"
-    """Key of the proprio state (hand xyz + gripper in Meta-World)."""
-    state_dim: int = 4
-    """Dimension of the proprio state."""
-    env_state_key: str = "observation.environment_state"
-    """Key of the full low-dimensional state read in state mode."""
-    env_state_dim: int = 39
-    """Dimension of the full low-dimensional state."""
-    action_dim: int = 4
-    """D_a: dimension of one action."""
-    horizon: int = 50
-    """H: length of the predicted action chunk."""
-    n_action_steps: int = 10
-    """Actions of each chunk executed before the policy is queried again."""
-    max_text_tokens: int = 16
-    """Instruction length in words (longer instructions are cut)."""
-    width: int = 128
-    """W: width of the prefix (VLM) stream."""
-    expert_width: int = 128
-    """E: width of the action expert stream."""
-    depth: int = 4
-    """Number of shared-attention layers."""
-    heads: int = 4
-    """N: attention heads (shared by both streams)."""
-    head_dim: int = 32
-    """d: width of one attention head."""
-    mlp_ratio: float = 4.0
-    """Hidden width of each MLP, as a multiple of its stream's width."""
-    time_distribution: TimeDistribution = "beta"
-    """Training time distribution: 'beta' (pi0's Beta(1.5, 1)) or 'uniform' (the paper's)."""
-    num_inference_steps: int = 10
-    """Euler steps from noise to actions at inference."""
-
-    def __post_init__(self) -> None:
-        if self.obs_mode not in ("pixels", "state"):
-            raise ValueError(f"obs_mode must be 'pixels' or 'state', got {self.obs_mode!r}")
-        if self.obs_mode == "pixels" and not self.cameras:
-            raise ValueError("pixels mode needs at least one camera key in cameras")
-        if self.image_size % self.patch_size:
-            raise ValueError(
-                f"image_size {self.image_size} must be a multiple of patch_size {self.patch_size}"
-            )
-        for name in ("image_size", "patch_size", "state_dim", "env_state_dim", "action_dim",
-                     "horizon", "n_action_steps", "max_text_tokens", "width", "expert_width",
-                     "depth", "heads", "head_dim", "num_inference_steps"):  # fmt: skip
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.n_action_steps > self.horizon:
-            raise ValueError(
-                f"n_action_steps ({self.n_action_steps}) cannot exceed horizon ({self.horizon})"
-            )
-
-    @property
-    def noise_shape(self) -> tuple[int, int]:
-        """[H, D_a]: the shape of one sample's flow noise."""
-        return (self.horizon, self.action_dim)
-
-    @property
-    def normalized_keys(self) -> dict[str, int]:
-        keys = {self.state_key: self.state_dim, "action": self.action_dim}
-        if self.obs_mode == "state":
-            keys[self.env_state_key] = self.env_state_dim
-        return keys
+from arfm.policies.settings import Pi0MiniConfig
 
 
 class RMSNorm(nn.Module):

@@ -29,41 +29,18 @@ Shapes: pi0_mini's; the prefix is one token longer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
 from arfm import config as cfg_io
 from arfm.core.flow import euler_integrate
-from arfm.policies.pi0_mini import Pi0Mini, Pi0MiniConfig
+from arfm.policies.pi0_mini import Pi0Mini
+from arfm.policies.settings import Pi0MiniConfig, RecapConfig
 
 #: The label column the indicator is computed from, and the observation key of its code.
 ADVANTAGE_KEY = "advantage"
 INDICATOR_KEY = "recap.indicator"
 NEGATIVE, POSITIVE, DROPPED = 0, 1, 2
-
-
-@dataclass(frozen=True)
-class RecapConfig:
-    """What RECAP adds to pi0_mini: the improvement indicator, its dropout and the guidance."""
-
-    positive_share: float = 0.3
-    """Share of each task's training frames whose indicator is 1: eps_task is the (1 - share)-quantile of the task's advantages."""
-    dropout: float = 0.3
-    """Probability that a training sample's indicator is dropped (the unconditional model, for guidance)."""
-    guidance: float = 1.0
-    """Classifier-free guidance weight w at inference: v_u + w (v_c - v_u); 1 is the conditional model."""
-
-    def __post_init__(self) -> None:
-        if not 0 < self.positive_share < 1:
-            raise ValueError(f"recap.positive_share must be in (0, 1), got {self.positive_share}")
-        if not 0 <= self.dropout < 1:
-            raise ValueError(f"recap.dropout must be in [0, 1), got {self.dropout}")
-        if self.guidance != 1 and self.dropout == 0:
-            raise ValueError(
-                "recap.guidance other than 1 needs the unconditional model: set recap.dropout > 0"
-            )
 
 
 def task_thresholds(advantages: torch.Tensor, task_index: torch.Tensor, share: float) -> dict:

@@ -66,9 +66,6 @@ Shapes: pi0_mini's, and K the number of RTG tokens.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 import torch
 from torch import nn
 
@@ -78,44 +75,12 @@ from arfm.core.reduce import weighted_loss
 from arfm.core.weights import uniform_weights
 from arfm.objectives.reinbot import expectile_loss
 from arfm.policies.normalize import Normalizer
-from arfm.policies.pi0_mini import Pi0Mini, Pi0MiniConfig, RMSNorm
+from arfm.policies.pi0_mini import Pi0Mini, RMSNorm
 from arfm.policies.protocol import FlowLoss
+from arfm.policies.settings import Pi0MiniConfig, ReinboTConfig
 
 #: The label column (``arfm label``'s return-to-go G_t) and batch key the policy trains on.
 RTG_KEY = "rtg"
-
-
-@dataclass(frozen=True)
-class ReinboTConfig:
-    """What ReinboT adds to pi0_mini: RTG tokens, the expectile regression, the fusion."""
-
-    rtg_tokens: int = 1
-    """K: learnable return-to-go query tokens in the action-expert stream."""
-    expectile: float = 0.9
-    """m of the expectile regression of the return-to-go (0.5: the mean; towards 1: a high return the data supports)."""
-    rtg_loss_weight: float = 0.001
-    """Weight of the return-to-go expectile loss, added to the flow-matching loss."""
-    condition_on: Literal["label", "prediction"] = "label"
-    """The return the actions are trained on: the sample's labelled one (teacher forcing) or the model's prediction (literal reading; adds nothing the observation does not). Inference uses the prediction."""
-    detach_rtg: bool = True
-    """With condition_on=prediction: fuse it without gradient, so that only the expectile loss trains the RTG head."""
-    gate_init: float = 1.0
-    """g of the tanh gate at initialisation, not 0 (the encoder's output layer starts at zero, so the policy starts as pi0_mini anyway)."""
-
-    def __post_init__(self) -> None:
-        if self.rtg_tokens < 1:
-            raise ValueError(f"reinbot.rtg_tokens must be >= 1, got {self.rtg_tokens}")
-        if not 0 < self.expectile < 1:
-            raise ValueError(f"reinbot.expectile must be in (0, 1), got {self.expectile}")
-        if not self.rtg_loss_weight >= 0:
-            raise ValueError(f"reinbot.rtg_loss_weight must be >= 0, got {self.rtg_loss_weight}")
-        if self.condition_on not in ("label", "prediction"):
-            raise ValueError(
-                f"reinbot.condition_on must be label or prediction, got {self.condition_on!r}"
-            )
-        if self.gate_init == 0:
-            # A closed gate before a zero layer: neither gets a gradient, the fusion never opens.
-            raise ValueError("reinbot.gate_init must not be 0 (the fusion would never open)")
 
 
 class ReinboTPi0Mini(Pi0Mini):

@@ -9,18 +9,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from arfm.core.alpha import AlphaSolverConfig
-from arfm.objectives import Objective
-from arfm.objectives.arfm import ARFMConfig
+from arfm.core.settings import AlphaSolverConfig
 from arfm.objectives.registry import METHOD_NAMES, get_method
-from arfm.objectives.rwr import RWRConfig
+from arfm.objectives.settings import ARFMConfig, RWRConfig
 from arfm.policies.lerobot.config import LeRobotConfig
-from arfm.policies.pi0_mini import Pi0MiniConfig
-from arfm.policies.recap import RecapConfig
-from arfm.policies.reinbot import ReinboTConfig
+from arfm.policies.settings import Pi0MiniConfig, RecapConfig, ReinboTConfig
 from arfm.train.tracking import WandbConfig
+
+if TYPE_CHECKING:
+    from arfm.objectives.base import Objective
 
 Method = Literal[METHOD_NAMES]  # the registry's names (arfm.objectives.registry)
 METHODS: tuple[str, ...] = METHOD_NAMES

@@ -24,8 +24,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-from arfm.core.alpha import AlphaSolverConfig
-from arfm.core.lam_auto import LAM_AUTO
+from arfm.core.settings import LAM_AUTO, AlphaSolverConfig
 from arfm.io import atomic_write_json
 
 DIAGNOSTICS_FILE = "train_diagnostics.json"

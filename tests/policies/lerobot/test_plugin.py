@@ -96,7 +96,7 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
-    from arfm.core.alpha import AlphaSolverConfig
+    from arfm.core.settings import AlphaSolverConfig
     from arfm.core.weights import arfm_weights
     from arfm.data.labels import LabelTable
     from arfm.policies.lerobot.factory import dataset_metadata
@@ -137,7 +137,7 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
 
 
 def test_lam_auto_state_is_saved_with_the_weights_and_optional_on_load(camera_dataset, tmp_path):
-    from arfm.core.alpha import AlphaSolverConfig
+    from arfm.core.settings import AlphaSolverConfig
     from arfm.policies.lerobot.plugin import ArfmPI0Config, PluginObjective
     from arfm.policies.lerobot.plugin.modeling_arfm import ArfmPI0Policy
 

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from arfm.core.alpha import LEROBOT_SOLVER, AlphaSolverConfig
+from arfm.core.settings import LEROBOT_SOLVER, AlphaSolverConfig
 
 pytestmark = pytest.mark.lerobot
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 from arfm import config as cfg_io
-from arfm.core.alpha import LEROBOT_SOLVER
+from arfm.core.settings import LEROBOT_SOLVER
 from arfm.objectives.registry import PLUGIN_METHODS
 
 SOLVER = LEROBOT_SOLVER  # the defaults, written once there

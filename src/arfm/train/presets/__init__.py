@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from arfm.core.alpha import LEROBOT_SOLVER
+from arfm.core.settings import LEROBOT_SOLVER
 from arfm.train.config import TrainConfig
 from arfm.train.presets import bench, demo, finetune, gpu, paper, pixels, tiny
 

@@ -6,7 +6,7 @@ steps, cosine to 3e-5 over the run); chunks of 20 actions executed 10 at a time 
 at 80 Hz: 20 steps are a quarter second).
 """
 
-from arfm.policies.pi0_mini import Pi0MiniConfig
+from arfm.policies.settings import Pi0MiniConfig
 from arfm.train.config import DataConfig, OptimConfig, RunConfig, TrainConfig
 
 CONFIG = TrainConfig(

@@ -10,7 +10,7 @@ losses, i.e. plain flow matching), calibrated to an ESS fraction of 0.8. The pap
 augmentation stays on (docs/benchmark.md). The pi0_mini fields are unused by a LeRobot policy.
 """
 
-from arfm.core.alpha import LEROBOT_SOLVER
+from arfm.core.settings import LEROBOT_SOLVER
 from arfm.train.config import DataConfig, ObjectiveConfig, OptimConfig, RunConfig, TrainConfig
 
 CONFIG = TrainConfig(

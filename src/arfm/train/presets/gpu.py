@@ -1,6 +1,6 @@
 """gpu: a larger pixels-mode pi0_mini for one GPU (bf16 autocast), 50-step chunks as in the paper."""
 
-from arfm.policies.pi0_mini import Pi0MiniConfig
+from arfm.policies.settings import Pi0MiniConfig
 from arfm.train.config import DataConfig, OptimConfig, RunConfig, TrainConfig
 
 CONFIG = TrainConfig(

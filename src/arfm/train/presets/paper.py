@@ -5,7 +5,7 @@ Batch 16, H = 50, AdamW (0.9, 0.95, eps 1e-8, wd 1e-10), clip 10, cosine 1k warm
 a trained checkpoint, not for training from scratch.
 """
 
-from arfm.policies.pi0_mini import Pi0MiniConfig
+from arfm.policies.settings import Pi0MiniConfig
 from arfm.train.config import DataConfig, OptimConfig, RunConfig, TrainConfig
 
 CONFIG = TrainConfig(

@@ -3,7 +3,7 @@
 Same schedule style as demo; the paper's image augmentation (docs/benchmark.md) on.
 """
 
-from arfm.policies.pi0_mini import Pi0MiniConfig
+from arfm.policies.settings import Pi0MiniConfig
 from arfm.train.config import DataConfig, OptimConfig, RunConfig, TrainConfig
 
 CONFIG = TrainConfig(

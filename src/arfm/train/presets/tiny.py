@@ -1,6 +1,6 @@
 """tiny: trains in seconds on a CPU, for tests. A 2-layer, 32-wide state-mode pi0_mini."""
 
-from arfm.policies.pi0_mini import Pi0MiniConfig
+from arfm.policies.settings import Pi0MiniConfig
 from arfm.train.config import DataConfig, OptimConfig, RunConfig, TrainConfig
 
 CONFIG = TrainConfig(

@@ -23,9 +23,9 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
-from arfm.core.alpha import LEROBOT_SOLVER, AlphaSolverConfig
+from arfm.core.settings import LEROBOT_SOLVER, AlphaSolverConfig
 from arfm.objectives.registry import PLUGIN_METHODS
-from arfm.objectives.rwr import RWRConfig
+from arfm.objectives.settings import RWRConfig
 
 SECTION = "arfm"
 CONFIG_FILE, TRAIN_CONFIG_FILE = "config.json", "train_config.json"  # LeRobot's names
