@@ -1,5 +1,4 @@
 import argparse
-import dataclasses
 from dataclasses import dataclass, field
 
 import pytest
@@ -51,14 +50,14 @@ class Needs:
     """A switch."""
 
 
-def test_a_config_with_required_fields_is_built_from_options_and_old_spellings_keep_working():
+def test_a_config_with_required_fields_is_built_from_options():
     parser = argparse.ArgumentParser()
     cfg_io.add_arguments(parser, Needs, Needs("x"), required=("where",), extra_help={"on": "Hm."})
-    cfg_io.add_renamed(parser, {"--no_on": ("on", False)})
     text = parser.format_help()
-    assert "A switch. Hm. (default: True)" in text and "old spelling of --on false" in text
+    assert "A switch. Hm. (default: True)" in text
     assert cfg_io.build(Needs, parser.parse_args(["--where", "a"])) == Needs("a")
-    built = cfg_io.build(Needs, parser.parse_args(["--where", "b", "--inner.rate", "3", "--no_on"]))
+    argv = ["--where", "b", "--inner.rate", "3", "--on", "false"]
+    built = cfg_io.build(Needs, parser.parse_args(argv))
     assert built == Needs("b", Inner(3.0), False)
     # A boolean option without a value means true; with one, that value.
     assert cfg_io.build(Needs, parser.parse_args(["--where", "c", "--on"])).on is True
@@ -107,35 +106,29 @@ def test_invalid_values_are_refused_at_construction():
         build_config(parser.parse_args(["--preset", "huge"]))
 
 
-def test_a_config_saved_with_the_flat_objective_fields_loads_and_the_old_options_work():
-    from arfm.objectives.settings import ARFMConfig, RWRConfig
-
-    want = TrainConfig(
-        objective=dataclasses.replace(
-            TrainConfig().objective, rwr=RWRConfig(0.25), arfm=ARFMConfig(True)
-        )
-    )
-    saved = cfg_io.to_dict(want)
-    del saved["objective"]["rwr"], saved["objective"]["arfm"]
-    saved["objective"].update(rwr_beta=0.25, paper_exp_energy=True)  # the layout before
-    assert cfg_io.from_dict(TrainConfig, saved) == want
+def test_flat_objective_fields_are_refused_by_name_in_a_file_and_on_the_command_line(capsys):
+    saved = cfg_io.to_dict(TrainConfig())
+    saved["objective"].update(rwr_beta=0.25)
+    with pytest.raises(ValueError, match="unknown ObjectiveConfig fields: rwr_beta"):
+        cfg_io.from_dict(TrainConfig, saved)
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    old = build_config(
-        parser.parse_args(["--objective.rwr_beta", "0.25", "--objective.paper_exp_energy", "true"])
-    )
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--objective.rwr_beta", "0.25"])
+    assert "--objective.rwr_beta" in capsys.readouterr().err
     new = build_config(
         parser.parse_args(
             ["--objective.rwr.beta", "0.25", "--objective.arfm.paper_exp_energy", "true"]
         )
     )
-    assert old == new and old.objective.rwr.beta == 0.25 and old.objective.arfm.paper_exp_energy
+    assert new.objective.rwr.beta == 0.25 and new.objective.arfm.paper_exp_energy
 
 
-def test_the_policy_to_train_is_policy_type_as_in_lerobot_train_and_policy_still_works():
+def test_the_policy_to_train_is_policy_type_as_in_lerobot_train():
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     new = build_config(parser.parse_args(["--policy.type", "lerobot:pi05", "--lerobot.tiny", "1"]))
-    old = build_config(parser.parse_args(["--policy", "lerobot:pi05", "--lerobot.tiny", "1"]))
-    assert new == old and new.lerobot.kind == "pi05" and new.policy_name == "lerobot:pi05"
+    assert new.lerobot.kind == "pi05" and new.policy_name == "lerobot:pi05"
+    with pytest.raises(SystemExit):  # a prefix of several options is not one of them
+        parser.parse_args(["--policy", "lerobot:pi05"])
     assert build_config(parser.parse_args(["--policy.type", "pi0_mini"])).lerobot.kind == ""

@@ -63,7 +63,7 @@ def test_train_with_defaults_and_lerobot_loads_the_checkpoint(labelled, kind, tm
     argv = [
         "train", "--policy.type", f"lerobot:{kind}", "--lerobot.tiny", "true",
         "--dataset.root", str(root), "--method", "arfm", "--steps", "2", "--batch_size", "4",
-        "--out", str(out), "--no_progress",
+        "--out", str(out), "--progress", "false",
     ]  # fmt: skip
     assert main(argv) == 0
     config = json.loads((out / "train_config.json").read_text())

@@ -159,7 +159,7 @@ def add_arguments(
     The help text is the field's docstring (plus ``extra_help[name]``, e.g. the choices). A
     boolean option may be given without a value (``--overwrite`` is ``--overwrite true``).
     ``required`` names fields without a default that must be given; ``aliases`` maps further
-    option strings (e.g. an old spelling) to the field they set; ``no_default`` names fields
+    option strings (a shorter or LeRobot's spelling) to the field they set; ``no_default`` names fields
     whose default --help does not show (one that the command fills in otherwise);
     ``positional`` fields are given without a flag, in that order (``arfm lerobot-plugin SRC DST``).
     """
@@ -203,20 +203,6 @@ def _shown(value: Any) -> str:
     if isinstance(value, tuple):
         return ",".join(map(str, value)) or "none"
     return str(value)
-
-
-def add_renamed(parser: argparse.ArgumentParser, renamed: dict[str, tuple[str, Any]]) -> None:
-    """Old spellings that keep working: ``{"--no_images": ("images", False)}`` makes
-    ``--no_images`` set the field ``images`` to False (listed in --help as the old spelling)."""
-    for flag, (dest, value) in renamed.items():
-        parser.add_argument(
-            flag,
-            dest=dest,
-            action="store_const",
-            const=value,
-            default=argparse.SUPPRESS,
-            help=f"old spelling of --{dest} {str(value).lower()}",
-        )
 
 
 def build[T](cls: type[T], args: argparse.Namespace, defaults: dict[str, Any] | None = None) -> T:
@@ -286,10 +272,7 @@ def to_dict(config: object) -> dict[str, Any]:
 
 
 def from_dict[T](cls: type[T], data: dict[str, Any]) -> T:
-    """Build a nested config from ``to_dict`` output; unknown keys raise ValueError. A class
-    with a ``migrate(data) -> data`` classmethod rewrites older layouts first."""
-    if hasattr(cls, "migrate"):
-        data = cls.migrate(data)
+    """Build a nested config from ``to_dict`` output; unknown keys raise ValueError."""
     hints = _resolved_types(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)

@@ -244,8 +244,7 @@ def test_collect_options_are_the_config_fields_and_the_old_spellings_still_work(
 
     assert build() == CollectConfig(suite="tiny", out="o")
     assert build("--images", "false").images is False
-    assert build("--no_images") == build("--images", "false")  # the README's old spelling
-    assert build("--no_progress").progress is False
+    assert build("--progress", "false").progress is False
     assert build("--overwrite").overwrite is True and build("--video").video is True
     assert build("--tasks", "reach-v3").tasks == ("reach-v3",)
 

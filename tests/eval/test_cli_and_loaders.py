@@ -12,7 +12,7 @@ pytestmark = pytest.mark.sim
 
 def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
     out = tmp_path / "results" / "expert.json"
-    args = ["eval", "--suite", "tiny", "--policy", "expert", "--noise", "0,0.2"]
+    args = ["eval", "--suite", "tiny", "--reference", "expert", "--noise", "0,0.2"]
     assert main([*args, "--episodes_per_task", "3", "--n_envs", "3", "--out", str(out)]) == 0
     results = json.loads(out.read_text())
     assert results["suite"] == "tiny" and results["policy"] == "expert"
@@ -27,15 +27,15 @@ def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--suite", "nope", "--policy", "expert"], "unknown suite 'nope'"),
-        (["--suite", "tiny", "--policy", "expert", "--tasks", "push-v3"], "not in suite"),
-        (["--suite", "tiny", "--policy", "expert", "--episodes_per_task", "0"], "must be"),
-        (["--suite", "tiny", "--policy", "expert", "--noise", "0,-1"], "sigma must be"),
-        (["--suite", "tiny", "--policy", "expert", "--image_size", "3"], "image_size must be"),
+        (["--suite", "nope", "--reference", "expert"], "unknown suite 'nope'"),
+        (["--suite", "tiny", "--reference", "expert", "--tasks", "push-v3"], "not in suite"),
+        (["--suite", "tiny", "--reference", "expert", "--episodes_per_task", "0"], "must be"),
+        (["--suite", "tiny", "--reference", "expert", "--noise", "0,-1"], "sigma must be"),
+        (["--suite", "tiny", "--reference", "expert", "--image_size", "3"], "image_size must be"),
         (["--suite", "tiny", "--checkpoint", "/nonexistent/run"], "no checkpoint at"),
         (["--suite", "tiny"], "give either --reference expert|random or --checkpoint CKPT"),
         (["--suite", "tiny", "--reference", "expert", "--checkpoint", "x"], "give either"),
-        (["--policy", "expert"], "--suite is needed with --reference"),  # the earlier spelling
+        (["--reference", "expert"], "--suite is needed with --reference"),
     ],
 )
 def test_eval_bad_arguments_name_the_problem(tmp_path, capsys, args, message):
@@ -53,12 +53,12 @@ def test_eval_refuses_an_unwritable_output_before_evaluating(tmp_path, capsys, m
     monkeypatch.setattr(runner.Runner, "run", never)
     blocker = tmp_path / "file"
     blocker.write_text("")
-    args = ["eval", "--suite", "tiny", "--policy", "expert", "--out", str(blocker / "r.json")]
+    args = ["eval", "--suite", "tiny", "--reference", "expert", "--out", str(blocker / "r.json")]
     assert main(args) == 2
     assert "cannot write r.json into" in capsys.readouterr().err
 
 
-def test_eval_options_are_the_runner_config_fields_and_old_spellings_work(tmp_path):
+def test_eval_options_are_the_runner_config_fields(tmp_path):
     import argparse
 
     from arfm import config as cfg_io
@@ -68,16 +68,14 @@ def test_eval_options_are_the_runner_config_fields_and_old_spellings_work(tmp_pa
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(
-        ["--out", "r.json", "--suite", "tiny", "--reference", "expert", "--videos", "2",
+        ["--out", "r.json", "--suite", "tiny", "--reference", "expert", "--video_episodes", "2",
          "--video_dir", "v", "--video_size", "128", "--noise", "0,0.1"]
     )  # fmt: skip
     assert cfg_io.build(EvalOptions, args) == EvalOptions("r.json", "expert", noise=(0.0, 0.1))
-    old = parser.parse_args(["--out", "r.json", "--policy", "random"])  # the earlier spelling
-    assert cfg_io.build(EvalOptions, old).reference == "random"
     runner = cfg_io.build(RunnerConfig, args, {"noise_std": 0.0})
     assert (runner.video_episodes, runner.video_dir, runner.video_size) == (2, "v", 128)
     with pytest.raises(SystemExit):  # --out is required
-        parser.parse_args(["--policy", "expert"])
+        parser.parse_args(["--reference", "expert"])
 
 
 @pytest.mark.slow

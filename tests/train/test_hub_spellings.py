@@ -67,7 +67,7 @@ def test_train_takes_lerobots_dataset_spellings_and_records_absolute_paths(
     shutil.copytree(labelled_dataset, hf_home / "lerobot" / "org" / "ds")
     shutil.copytree(labelled_dataset, tmp_path / "data")
     monkeypatch.chdir(tmp_path)
-    base = ["train", "--preset", "tiny", "--method", "fm", "--steps", "1", "--no_progress"]
+    base = ["train", "--preset", "tiny", "--method", "fm", "--steps", "1", "--progress", "false"]
     for spelling, out, expected in (
         (["--dataset.repo_id", "org/ds"], "a", hf_home / "lerobot" / "org" / "ds"),
         (["--dataset.root", "data"], "b", tmp_path / "data"),
@@ -93,8 +93,8 @@ def test_policy_path_takes_a_hub_id_of_the_local_cache(camera_dataset, hf_home, 
     tiny.save_pretrained(cached)
     assert pretrained_folder("org/tiny_smolvla") == cached
     out = tmp_path / "run"
-    args = ["train", "--preset", "tiny", "--policy", "lerobot:smolvla", "--method", "fm",
-            "--dataset", str(camera_dataset), "--steps", "1", "--batch_size", "2", "--no_progress"]  # fmt: skip
+    args = ["train", "--preset", "tiny", "--policy.type", "lerobot:smolvla", "--method", "fm",
+            "--dataset", str(camera_dataset), "--steps", "1", "--batch_size", "2", "--progress", "false"]  # fmt: skip
     assert main([*args, "--policy.path", "org/tiny_smolvla", "--out", str(out)]) == 0
     saved = json.loads((out / "train_config.json").read_text())
     assert saved["lerobot"]["path"] == str(cached)  # the snapshot, commit included

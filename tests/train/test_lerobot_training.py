@@ -14,9 +14,9 @@ pytestmark = pytest.mark.lerobot
 
 def train(dataset, out, kind="pi0", steps=4, *extra, resume=False):
     args = [
-        "train", "--preset", "tiny", "--policy", f"lerobot:{kind}", "--lerobot.tiny", "true",
+        "train", "--preset", "tiny", "--policy.type", f"lerobot:{kind}", "--lerobot.tiny", "true",
         "--dataset", str(dataset), "--method", "arfm", "--steps", str(steps),
-        "--batch_size", "4", "--out", str(out), "--no_progress", "--run.save_every", "2", *extra,
+        "--batch_size", "4", "--out", str(out), "--progress", "false", "--run.save_every", "2", *extra,
     ]  # fmt: skip
     return main([*args, "--resume"] if resume else args)
 
@@ -129,20 +129,20 @@ def test_options_override_lerobots_preset_and_bad_combinations_fail(camera_datas
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(
-        ["--policy", "lerobot:pi05", "--policy.path", "", "--optim.weight_decay", "0.5"]
+        ["--policy.type", "lerobot:pi05", "--policy.path", "", "--optim.weight_decay", "0.5"]
     )
     config = build_config(args)
     assert config.lerobot.kind == "pi05" and config.optim.weight_decay == 0.5
     assert config.optim.grad_clip == 1.0  # the rest from pi05's preset
-    plain = build_config(parser.parse_args(["--policy", "pi0_mini"]))
+    plain = build_config(parser.parse_args(["--policy.type", "pi0_mini"]))
     assert plain.lerobot.kind == "" and plain.optim.grad_clip == 10.0
     with pytest.raises(SystemExit):
-        parser.parse_args(["--policy", "lerobot:act"])
-    assert main(["train", "--policy", "lerobot:pi0", "--method", "reinbot",
+        parser.parse_args(["--policy.type", "lerobot:act"])
+    assert main(["train", "--policy.type", "lerobot:pi0", "--method", "reinbot",
                  "--dataset", str(camera_dataset)]) == 2  # fmt: skip
     missing = tmp_path / "no_ckpt"
     missing.mkdir()
-    assert main(["train", "--policy", "lerobot:pi0", "--policy.path", str(missing),
+    assert main(["train", "--policy.type", "lerobot:pi0", "--policy.path", str(missing),
                  "--dataset", str(camera_dataset), "--out", str(tmp_path / "o")]) == 2  # fmt: skip
 
 

@@ -16,7 +16,7 @@ def test_train_method_recap_end_to_end_and_reloads(labelled_dataset, tmp_path):
     out = tmp_path / "run"
     argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", "recap",
             "--objective.recap.guidance", "1.5", "--steps", "3", "--out", str(out),
-            "--no_progress"]  # fmt: skip
+            "--progress", "false"]  # fmt: skip
     assert main(argv) == 0
     policy, config = load_policy(out)
     assert type(policy) is RecapPi0Mini and config.objective.method == "recap"

@@ -27,7 +27,7 @@ def test_train_method_reinbot_end_to_end_logs_the_rtg_loss_and_the_conditioning(
 ):
     out = tmp_path / "run"
     argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", "reinbot",
-            "--steps", "4", "--out", str(out), "--no_progress"]  # fmt: skip
+            "--steps", "4", "--out", str(out), "--progress", "false"]  # fmt: skip
     assert main(argv) == 0
     rows = _log(out)
     assert [r["step"] for r in rows] == [1, 2, 3, 4]

@@ -159,7 +159,7 @@ def test_a_log_planted_as_a_link_is_refused_and_its_target_untouched(labelled_da
     out.mkdir()
     (out / "train_log.jsonl").symlink_to(victim)
     argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", "fm"]
-    assert main([*argv, "--steps", "2", "--out", str(out), "--no_progress"]) == 2
+    assert main([*argv, "--steps", "2", "--out", str(out), "--progress", "false"]) == 2
     assert victim.read_text() == "precious\n"
 
 
@@ -224,7 +224,7 @@ def test_ctrl_c_prints_a_line_not_a_traceback_and_the_run_resumes(labelled_datas
     import time
 
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "arfm", "train", "--preset", "tiny", "--no_progress"]
+    cmd = [sys.executable, "-m", "arfm", "train", "--preset", "tiny", "--progress", "false"]
     cmd += ["--dataset", str(labelled_dataset), "--out", str(out), "--run.save_every", "3"]
     # SIGINT at its default in the child: a shell without job control (CI started in the
     # background) hands its children SIGINT ignored, and Python keeps it so.

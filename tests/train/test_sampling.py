@@ -175,7 +175,7 @@ def test_the_sampler_methods_train_with_their_sampler_and_record_it(
     and record those settings; arfm_adv also weights the batch (its ESS below 1)."""
     out = tmp_path / method
     argv = ["train", "--preset", "tiny", "--dataset", str(labelled_dataset), "--method", method,
-            "--steps", "3", "--out", str(out), "--no_progress"]  # fmt: skip
+            "--steps", "3", "--out", str(out), "--progress", "false"]  # fmt: skip
     assert main(argv) == 0
     saved = json.loads((out / "train_config.json").read_text())["data"]
     assert (saved["sampling"], saved["sampling_unit"], saved["sampling_temperature"]) == (

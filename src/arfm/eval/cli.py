@@ -2,7 +2,7 @@
 
     arfm eval --suite SUITE (--reference expert|random | --checkpoint CKPT) --noise 0,0.1,0.2
               --episodes_per_task 50 --out results.json [--n_envs 10] [--workers 1]
-              [--n_action_steps N] [--videos K --video_dir DIR]
+              [--n_action_steps N] [--video_episodes K --video_dir DIR]
 
 The results file holds one runner result per noise level (see :mod:`arfm.eval.runner`) and is
 written atomically (a temporary file renamed into place).
@@ -33,7 +33,7 @@ class EvalOptions:
     out: str = ""
     """Results JSON to write."""
     reference: Literal[POLICIES] | None = None
-    """A reference policy to evaluate: the scripted expert, or random (or give --checkpoint); --policy is the earlier spelling."""
+    """A reference policy to evaluate: the scripted expert, or random (or give --checkpoint)."""
     checkpoint: str | None = None
     """A trained policy (pi0_mini, reinbot, lerobot:pi0|pi05|smolvla): the --out folder of `arfm train` (its newest checkpoint), a checkpoint folder (OUT/checkpoints/NNNNNN) or its pretrained_model; also a lerobot-train run or checkpoint."""
     device: str = "auto"
@@ -44,14 +44,8 @@ class EvalOptions:
     """CPU threads of PyTorch for the policy (none: the cores the load leaves free)."""
 
 
-#: Spellings from before the options were generated, kept: (option, its field).
-ALIASES = {"--videos": "video_episodes"}
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    cfg_io.add_arguments(
-        parser, EvalOptions, EvalOptions(), required=("out",), aliases={"--policy": "reference"}
-    )
+    cfg_io.add_arguments(parser, EvalOptions, EvalOptions(), required=("out",))
     cfg_io.add_arguments(
         parser,
         RunnerConfig,
@@ -61,9 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "suite": f"One of: {', '.join(SUITES)}. Needed with --reference; default with "
             "--checkpoint: the suite (and tasks) the policy was trained on.",
             "image_size": "Default with --checkpoint: the policy's.",
-            "video_episodes": "(Old spelling: --videos.)",
         },
-        aliases=ALIASES,
         no_default=("suite",),
     )
 

@@ -42,7 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         LiberoOptions,
         LiberoOptions(),
         required=("checkpoint",),
-        aliases={"--episodes": "episodes_per_task"},
     )
 
 

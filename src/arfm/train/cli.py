@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.train.config import METHODS, MOVED_OBJECTIVE_FIELDS, TrainConfig
+from arfm.train.config import METHODS, TrainConfig
 from arfm.train.presets import DEFAULT_PRESETS, PRESETS, default_preset, for_lerobot, get_preset
 
 #: Short options for the fields set most often: --steps is --run.steps, and so on.
@@ -30,9 +30,9 @@ POLICIES = ("pi0_mini", "lerobot:pi0", "lerobot:pi05", "lerobot:smolvla")
 
 
 def policy_kind(value: str) -> str:
-    """--policy NAME -> lerobot.kind ("" for the built-in pi0_mini)."""
+    """--policy.type NAME -> lerobot.kind ("" for the built-in pi0_mini)."""
     if value not in POLICIES:
-        raise argparse.ArgumentTypeError(f"--policy must be one of {', '.join(POLICIES)}")
+        raise argparse.ArgumentTypeError(f"--policy.type must be one of {', '.join(POLICIES)}")
     return value.removeprefix("lerobot:").replace("pi0_mini", "")
 
 
@@ -46,15 +46,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"run preset: {', '.join(PRESETS)} (default: {by_policy})",
     )  # fmt: skip
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
-    parser.add_argument("--no_progress", action="store_true", help="no progress bar")
+    parse_bool, _ = cfg_io.leaf_parser(bool)
+    parser.add_argument(
+        "--progress", type=parse_bool, nargs="?", const=True, default=True, metavar="BOOL",
+        help="show a progress bar",
+    )  # fmt: skip
     short = parser.add_argument_group("common options (shortcuts of the dotted ones below)")
     short.add_argument(
-        "--policy.type", "--policy", dest="lerobot.kind", type=policy_kind,
+        "--policy.type", dest="lerobot.kind", type=policy_kind,
         default=argparse.SUPPRESS, metavar="|".join(POLICIES),
         help="the policy to train, as lerobot-train's --policy.type: pi0_mini (built in; "
         "--method reinbot: its ReinboT variant; its options are --policy.*) or a LeRobot policy "
         "(with --policy.path DIR or a cached hub id for a pretrained one, or --lerobot.tiny true "
-        "for a tiny offline one); default pi0_mini. --policy is the earlier spelling",
+        "for a tiny offline one); default pi0_mini",
     )  # fmt: skip
     helps = {name: doc for name, _, doc in cfg_io.iter_leaves(TrainConfig)}
     parsers = {name: cfg_io.leaf_parser(tp) for name, tp, _ in cfg_io.iter_leaves(TrainConfig)}
@@ -77,10 +81,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         full,
         TrainConfig,
         skip={"preset", "lerobot.kind", *SHORTCUTS.values()},
-        aliases={  # spellings from before the objective's sections
-            f"--objective.{old}": f"objective.{section}.{name}"
-            for old, (section, name) in MOVED_OBJECTIVE_FIELDS.items()
-        },
     )
 
 
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--method must be one of {METHODS}")
         how = "--preset" if hasattr(args, "preset") else f"the default for {config.policy_name}"
         print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
-        trainer = Trainer(config, resume=args.resume, progress=not args.no_progress)
+        trainer = Trainer(config, resume=args.resume, progress=args.progress)
         out = trainer.fit()
     except (
         TrainingError,

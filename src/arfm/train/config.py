@@ -114,13 +114,6 @@ class OptimConfig:
             raise ValueError(f"optim.ema_decay must be in (0, 1), got {self.ema_decay}")
 
 
-#: Flat objective fields of configurations saved before the nesting: old key -> (section, field).
-MOVED_OBJECTIVE_FIELDS = {
-    "rwr_beta": ("rwr", "beta"),
-    "paper_exp_energy": ("arfm", "paper_exp_energy"),
-}
-
-
 @dataclass(frozen=True)
 class ObjectiveConfig:
     """How the per-sample flow-matching losses are weighted, and what is added to them."""
@@ -137,16 +130,6 @@ class ObjectiveConfig:
     """ReinboT's RTG tokens, expectile regression and fusion (reinbot)."""
     recap: RecapConfig = field(default_factory=RecapConfig)
     """RECAP's improvement indicator, its dropout and the guidance weight (recap)."""
-
-    @classmethod
-    def migrate(cls, data: dict) -> dict:
-        """A saved ``objective`` section in today's layout (run by :func:`arfm.config.from_dict`,
-        so train_config.json files written before keep loading and resuming)."""
-        data = dict(data)
-        for old, (section, name) in MOVED_OBJECTIVE_FIELDS.items():
-            if old in data:
-                data[section] = {**data.get(section, {}), name: data.pop(old)}
-        return data
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -20,7 +20,7 @@ def trained(camera_dataset, tmp_path_factory):
     argv = [
         "train", "--preset", "tiny", "--policy.type", "lerobot:pi0", "--lerobot.tiny", "true",
         "--dataset", str(camera_dataset), "--method", "fm", "--steps", "2", "--batch_size", "2",
-        "--out", str(out), "--no_progress",
+        "--out", str(out), "--progress", "false",
     ]  # fmt: skip
     assert main(argv) == 0
     return out
@@ -48,7 +48,7 @@ def test_a_crafted_step_runs_nothing_on_any_route(trained, camera_dataset, tmp_p
     copy, marker = _plant(trained, tmp_path)
     ckpt = copy / "checkpoints" / "last" / "pretrained_model"
     train = ["train", "--preset", "tiny", "--policy.type", "lerobot:pi0", "--method", "fm"]
-    train += ["--dataset", str(camera_dataset), "--batch_size", "2", "--no_progress"]
+    train += ["--dataset", str(camera_dataset), "--batch_size", "2", "--progress", "false"]
     argv = {
         "eval": [
             "eval",

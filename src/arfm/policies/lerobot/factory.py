@@ -278,12 +278,6 @@ def load(directory: str | Path, device: str | torch.device = "cpu") -> LeRobotFl
     if not (directory / "config.json").is_file():
         raise FileNotFoundError(f"{directory} is not a LeRobot pretrained folder (no config.json)")
     policy_type = json.loads((directory / "config.json").read_text()).get("type", "")
-    if policy_type.startswith("arfm_"):
-        from arfm.policies.lerobot.plugin.configuration_arfm import flat_layout
-
-        problem = flat_layout([f"--policy.path={directory}"])  # the layout of before: the fix
-        if problem:
-            raise ValueError(problem)
     kind = policy_type.removeprefix("arfm_")
     if kind not in KINDS:
         raise ValueError(f"{directory} holds a {policy_type!r} policy, not pi0, pi05 or smolvla")

@@ -18,19 +18,13 @@ To start from a pretrained checkpoint, ``arfm lerobot-plugin SRC DST`` writes a 
 ``--policy.path=DST``.
 """
 
-import sys
-
 from arfm.policies.lerobot.plugin.configuration_arfm import (
     ArfmPI0Config,
     ArfmPI05Config,
     ArfmSmolVLAConfig,
     PluginObjective,
     convert,
-    refuse_before,
-    upgrade,
 )
-
-refuse_before(sys.argv[1:])  # lerobot-train's flags and folders of before stop with the fix
 
 __all__ = [
     "ArfmPI0Config",
@@ -38,5 +32,4 @@ __all__ = [
     "ArfmSmolVLAConfig",
     "PluginObjective",
     "convert",
-    "upgrade",
 ]
