@@ -1,4 +1,6 @@
 import argparse
+import dataclasses
+import json
 from dataclasses import dataclass, field
 
 import pytest
@@ -132,3 +134,45 @@ def test_the_policy_to_train_is_policy_type_as_in_lerobot_train():
     with pytest.raises(SystemExit):  # a prefix of several options is not one of them
         parser.parse_args(["--policy", "lerobot:pi05"])
     assert build_config(parser.parse_args(["--policy.type", "pi0_mini"])).lerobot.kind == ""
+
+
+def test_train_help_shows_the_values_of_the_preset_it_is_asked_about(capsys):
+    from arfm.cli import main
+    from arfm.train.presets import get_preset
+
+    shown = {}
+    for preset in ("tiny", "bench"):
+        with pytest.raises(SystemExit):
+            main(["train", "--preset", preset, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        shown[preset] = text
+        assert f"preset {preset}'s values" in text
+        steps, lr = get_preset(preset).run.steps, get_preset(preset).optim.lr
+        assert f"Optimisation steps. (default: {steps})" in text
+        assert f"--optim.lr FLOAT Peak learning rate. (default: {lr})" in text
+    assert get_preset("tiny").run.steps != get_preset("bench").run.steps
+
+
+def test_config_path_replays_a_saved_run_with_the_options_given_on_top(tmp_path):
+    from arfm.train.checkpoint import CONFIG_FILE, save_config
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    saved = build_config(
+        parser.parse_args(["--preset", "tiny", "--method", "rwr", "--optim.lr", "3e-4"])
+    )
+    save_config(tmp_path / CONFIG_FILE, saved)
+    for path in (tmp_path / CONFIG_FILE, tmp_path):  # the file or the run folder
+        again = build_config(parser.parse_args(["--config_path", str(path)]))
+        assert again == saved
+    moved = build_config(parser.parse_args(["--config_path", str(tmp_path), "--run.seed", "7"]))
+    assert moved == dataclasses.replace(saved, run=dataclasses.replace(saved.run, seed=7))
+    with pytest.raises(ValueError, match="--preset or --config_path, not both"):
+        build_config(parser.parse_args(["--config_path", str(tmp_path), "--preset", "tiny"]))
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        build_config(parser.parse_args(["--config_path", str(tmp_path / "nope")]))
+    broken = cfg_io.to_dict(saved)
+    broken["optim"]["learning_rate"] = 1.0
+    (tmp_path / "bad.json").write_text(json.dumps(broken))
+    with pytest.raises(ValueError, match=r"bad.json: unknown OptimConfig fields: learning_rate"):
+        build_config(parser.parse_args(["--config_path", str(tmp_path / "bad.json")]))

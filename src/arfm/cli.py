@@ -131,6 +131,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     for name, (help_text, add_arguments, run) in _SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == chosen:
+            # the words being parsed, for a help that depends on them (train: a preset's values)
+            p.command_line = sys.argv[1:] if argv is None else list(argv)
             add_arguments(p)
             p.set_defaults(_run=run)
     return parser

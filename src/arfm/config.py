@@ -172,9 +172,9 @@ def add_arguments(
             continue
         parse, metavar = leaf_parser(tp)
         help_text = " ".join(t for t in (doc, extra_help.get(name, "")) if t)
-        shown = name not in (*required, *no_default, *positional)
-        if defaults is not None and shown:
-            help_text += f" (default: {_shown(get_path(defaults, name))})"
+        with_default = name not in (*required, *no_default, *positional)
+        if defaults is not None and with_default:
+            help_text += f" (default: {shown(get_path(defaults, name))})"
         flag = {"nargs": "?", "const": True} if tp is bool else {}
         if name in positional:  # optional on the parser; the command says what it needs
             parser.add_argument(
@@ -199,7 +199,8 @@ def add_arguments(
         )
 
 
-def _shown(value: Any) -> str:
+def shown(value: Any) -> str:
+    """A value as --help shows it (a tuple comma-separated, an empty one as none)."""
     if isinstance(value, tuple):
         return ",".join(map(str, value)) or "none"
     return str(value)

@@ -36,14 +36,33 @@ def policy_kind(value: str) -> str:
     return value.removeprefix("lerobot:").replace("pi0_mini", "")
 
 
+def shown_preset(words: list[str]) -> str:
+    """The preset whose values --help shows: the one ``--preset NAME`` names, else pi0_mini's
+    default (an unknown name shows the default; parsing then says it is unknown)."""
+    for i, word in enumerate(words):
+        name = word.partition("=")[2] if word.startswith("--preset=") else None
+        if word == "--preset" and i + 1 < len(words):
+            name = words[i + 1]
+        if name in PRESETS:
+            return name
+    return DEFAULT_PRESETS["pi0_mini"]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     by_policy = (
         f"{DEFAULT_PRESETS['lerobot']} for a LeRobot policy, {DEFAULT_PRESETS['pi0_mini']} else"
     )
+    shown = shown_preset(getattr(parser, "command_line", []))
+    values = get_preset(shown)
     parser.add_argument(  # no default here: it depends on --policy.type (preset_name)
         "--preset", default=argparse.SUPPRESS,
         help=f"run preset: {', '.join(PRESETS)} (default: {by_policy})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--config_path", default=argparse.SUPPRESS, metavar="FILE",
+        help="replay a saved run: its train_config.json (or the run folder holding it) instead "
+        "of a preset, with the options given here applied on top (e.g. --out, --run.seed)",
     )  # fmt: skip
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     parse_bool, _ = cfg_io.leaf_parser(bool)
@@ -51,7 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--progress", type=parse_bool, nargs="?", const=True, default=True, metavar="BOOL",
         help="show a progress bar",
     )  # fmt: skip
-    short = parser.add_argument_group("common options (shortcuts of the dotted ones below)")
+    short = parser.add_argument_group(
+        f"common options (shortcuts of the dotted ones below; defaults: preset {shown}'s values, "
+        "--preset NAME --help shows another's)"
+    )
     short.add_argument(
         "--policy.type", dest="lerobot.kind", type=policy_kind,
         default=argparse.SUPPRESS, metavar="|".join(POLICIES),
@@ -67,7 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         short.add_argument(
             f"--{short_name}", *SPELLINGS.get(short_name, ()), f"--{dotted}", dest=dotted,
             type=parse, metavar=metavar, default=argparse.SUPPRESS,
-            help=helps[dotted].replace("%", "%%"),
+            help=f"{helps[dotted]} (default: {cfg_io.shown(cfg_io.get_path(values, dotted))})"
+            .replace("%", "%%"),
         )  # fmt: skip
     short.add_argument(
         "--dataset.repo_id", dest="dataset_repo_id", default=argparse.SUPPRESS, metavar="ID",
@@ -76,11 +99,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "ID --repo-type dataset --local-dir $HF_LEROBOT_HOME/ID`); --dataset.root DIR, when "
         "given too, is its folder",
     )  # fmt: skip
-    full = parser.add_argument_group("all options of the run (defaults come from the preset)")
+    full = parser.add_argument_group(
+        f"all options of the run (defaults: preset {shown}'s values, before a LeRobot policy's "
+        "own lambda and optimiser)"
+    )
     cfg_io.add_arguments(
-        full,
-        TrainConfig,
-        skip={"preset", "lerobot.kind", *SHORTCUTS.values()},
+        full, TrainConfig, values, skip={"preset", "lerobot.kind", *SHORTCUTS.values()}
     )
 
 
@@ -94,6 +118,8 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
     and LeRobot's optimiser and schedule preset for it (--lerobot.optimizer_preset), which the
     options then override.
     The preset's schedule is fitted to the run's length, the length it started with on --resume."""
+    if hasattr(args, "config_path"):
+        return replayed_config(args)
     args = argparse.Namespace(**{**vars(args), "preset": preset_name(args)})
     preset = get_preset(args.preset)
     repo_id = getattr(args, "dataset_repo_id", None)
@@ -118,6 +144,28 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         preset = dataclasses.replace(preset, optim=dataclasses.replace(preset.optim, **values))
         config = cfg_io.apply_arguments(preset, args)
     return config
+
+
+def replayed_config(args: argparse.Namespace) -> TrainConfig:
+    """--config_path: the saved configuration (every value it was trained with: the preset's,
+    a LeRobot policy's lambda and optimiser) with the options given applied on top."""
+    from arfm.train.checkpoint import CONFIG_FILE, load_config
+
+    if hasattr(args, "preset"):
+        raise ValueError("give --preset or --config_path, not both (the file holds a whole run)")
+    path = Path(args.config_path)
+    if path.is_dir():
+        path = path / CONFIG_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"--config_path {args.config_path}: no such file; give a run's {CONFIG_FILE} or the "
+            "run folder holding it"
+        )
+    try:
+        saved = load_config(path)
+    except ValueError as err:
+        raise ValueError(f"--config_path {path}: {err}") from None
+    return cfg_io.apply_arguments(saved, args)
 
 
 def run(args: argparse.Namespace) -> int:
