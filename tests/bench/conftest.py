@@ -7,7 +7,8 @@ import pytest
 
 @pytest.fixture(scope="session")
 def _ci_tiny_data(tmp_path_factory):
-    from arfm.bench.protocols import BenchConfig, prepare_suite
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.protocols import prepare_suite
 
     root = tmp_path_factory.mktemp("ci-bench")
     cfg = BenchConfig(protocol="multitask", preset="ci", seeds=(0,), out=str(root), progress=False)

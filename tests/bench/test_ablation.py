@@ -3,7 +3,8 @@
 import pytest
 
 from arfm.bench import ablation
-from arfm.bench.protocols import BenchConfig, plan, run_bench
+from arfm.bench.config import BenchConfig
+from arfm.bench.protocols import plan, run_bench
 
 
 def test_the_plan_lists_every_grid_point():

@@ -6,7 +6,8 @@ import json
 import pytest
 
 from arfm.bench import continual, fewshot
-from arfm.bench.protocols import BenchConfig, plan, run_bench
+from arfm.bench.config import BenchConfig
+from arfm.bench.protocols import plan, run_bench
 from arfm.data.chunks import FrameStore, Selection
 from arfm.data.episodes import open_dataset
 from tests.data.builders import metaworld_like

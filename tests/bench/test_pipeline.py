@@ -5,8 +5,9 @@ import os
 
 import pytest
 
+from arfm.bench.config import BenchConfig
 from arfm.bench.demo import run_demo
-from arfm.bench.protocols import BenchConfig, plan, run_bench
+from arfm.bench.protocols import plan, run_bench
 from arfm.bench.stages import PipelineConfig
 from arfm.objectives.registry import PAPER_METHODS
 

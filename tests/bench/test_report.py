@@ -2,7 +2,9 @@ import json
 
 import pytest
 
-from arfm.bench.protocols import BenchConfig, eval_path, load_results
+from arfm.bench.config import BenchConfig
+from arfm.bench.layout import eval_path
+from arfm.bench.protocols import load_results
 from arfm.bench.report import Cell, grid_table, pool, pool_seeds, read_result
 
 
@@ -53,7 +55,8 @@ def _sr(k, n=10):
 
 
 def test_gap_closed_on_hand_made_results_and_seeds_paired_across_noise():
-    from arfm.bench.protocols import gap_closed, paired_seeds
+    from arfm.bench.multitask import gap_closed
+    from arfm.bench.report import paired_seeds
 
     # fm 2/10 and 4/10, oracle 8/10 and 8/10, arfm 5/10 and 6/10 at sigma 0, seeds 0 and 1.
     by = {

@@ -6,7 +6,8 @@ import re
 import pytest
 
 from arfm.bench import sampling
-from arfm.bench.protocols import BenchConfig, plan, run_bench
+from arfm.bench.config import BenchConfig
+from arfm.bench.protocols import plan, run_bench
 from arfm.bench.stages import PipelineConfig, train_config
 
 

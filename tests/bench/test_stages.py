@@ -21,8 +21,9 @@ def test_a_flat_schedule_is_kept_and_a_decaying_one_fitted_to_the_run():
 
 
 def test_lam_auto_reaches_the_training_config_from_demo_and_bench():
+    from arfm.bench.config import BenchConfig
     from arfm.bench.demo import lam_text
-    from arfm.bench.protocols import BenchConfig, pipeline_config
+    from arfm.bench.protocols import pipeline_config
 
     cfg = PipelineConfig(lam="auto", target_ess=0.37)
     solver = train_config(cfg, Path("data"), "arfm", Path("out")).objective.solver
@@ -125,7 +126,8 @@ def test_n_action_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
 
     import pytest
 
-    from arfm.bench.protocols import BenchConfig, pipeline_config
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.protocols import pipeline_config
     from arfm.bench.stages import evaluate_run, runner_config
 
     lgo = pipeline_config(BenchConfig("fewshot", "state-lgo", (0,), "out"), "long", 0)
@@ -155,7 +157,8 @@ def test_eval_max_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
 
     import pytest
 
-    from arfm.bench.protocols import BenchConfig, pipeline_config
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.protocols import pipeline_config
     from arfm.bench.stages import evaluate_run, runner_config
 
     ci = pipeline_config(BenchConfig("multitask", "ci", (0,), "out"), "tiny", 0)

@@ -56,7 +56,10 @@ def test_a_bench_refuses_evaluations_of_runs_of_another_length(tmp_path):
 
     import pytest
 
-    from arfm.bench.protocols import BENCH_PRESETS, BenchConfig, check_run_lengths, summary_path
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.layout import summary_path
+    from arfm.bench.presets import BENCH_PRESETS
+    from arfm.bench.protocols import check_run_lengths
 
     cfg = BenchConfig(protocol="multitask", preset="ci", seeds=(0, 1), out=str(tmp_path))
     steps = BENCH_PRESETS["ci"].steps

@@ -18,7 +18,7 @@ from arfm.objectives.registry import (
 def test_every_entry_point_offers_the_registry_s_methods():
     from arfm import config as cfg_io
     from arfm.bench.cli import add_arguments
-    from arfm.bench.protocols import BenchConfig
+    from arfm.bench.config import BenchConfig
     from arfm.bench.stages import PipelineConfig
     from arfm.policies.lerobot import cli as plugin_cli
     from arfm.train.config import Method, ObjectiveConfig

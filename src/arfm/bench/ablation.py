@@ -20,9 +20,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from arfm.bench import stages
+from arfm.bench import protocols, stages
+from arfm.bench.protocol import Entry, Protocol, Unit, entries
 from arfm.bench.report import markdown_table, mean_diagnostic, paired_seeds, pool
+
+if TYPE_CHECKING:
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.presets import BenchPreset
 
 LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
 TARGETS = (0.6, 0.8, 0.9)
@@ -31,11 +37,9 @@ NOISE = (0.0, 0.2)
 
 
 @dataclass(frozen=True)
-class Arm:
+class Arm(Unit):
     """One point of the ablation: a method and the solver settings it trains with."""
 
-    name: str
-    method: str
     lam: float | str | None = None
     target_ess: float | None = None
     iters: int | None = None
@@ -204,3 +208,34 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+class Ablation(Protocol):
+    """The arms of --methods on the preset's first suite."""
+
+    name = "ablation"
+    noise = NOISE
+
+    def preset_suites(self, preset: BenchPreset) -> tuple[str, ...]:
+        return preset.suites[:1]
+
+    def units(self, cfg: BenchConfig) -> list[Entry]:
+        # --methods keeps the arms of those methods (two processes can share the arms of one
+        # run by disjoint --methods)
+        return entries(arms(), cfg.methods)
+
+    def tables(self, cfg: BenchConfig, results: dict) -> str:
+        """The ablation's table and plots, for its one suite."""
+        root = Path(cfg.out)
+        suite = cfg.suites[0]
+        summaries = protocols.run_summaries(cfg, suite)
+        base = protocols.pipeline_config(cfg, suite, cfg.seeds[0])
+        lines = [
+            protocols.head(cfg) + f"Suite {suite}.\n\n",
+            ablation_table(base, results[suite], summaries),
+        ]
+        for grid in ("lambda", "iters"):
+            path = plot_ablation(root / f"ablation_{grid}.png", results[suite], summaries, grid)
+            if path is not None:
+                lines.append(f"\n![{grid}]({path.name})\n")
+        return "\n".join(lines)

@@ -28,24 +28,31 @@ mean of every SR the sequence's table shows, as in the paper's table.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from arfm.bench import stages
+from arfm.bench import layout, protocols, stages
+from arfm.bench.protocol import Protocol, Report
 from arfm.bench.report import (
     Cell,
     markdown_table,
     method_label,
     method_style,
     pool,
-    read_result,
+    read_seeds,
 )
 from arfm.eval.metrics import negative_backward_transfer
+from arfm.objectives.registry import METHOD_NAMES
+
+if TYPE_CHECKING:
+    from arfm.bench.config import BenchConfig
 
 NOISE = 0.1
-SEQUENCES = ("L30>L15+G15", "L20>L10+G10", "L10>L5+G5>L2+G2+O2")
 _PART = re.compile(r"([A-Za-z])(-?\d+)")
 
 
@@ -135,24 +142,19 @@ def first_stage(stages_: tuple[Stage, ...]) -> dict[str, int]:
 
 
 # ----------------------------------------------------------------------------- paths
-def suite_data(root: Path, suite: str) -> Path:
-    return root / "data" / suite
-
-
 def stage_data(root: Path, stage: Stage) -> Path:
     """The dataset a stage trains on: its suite's own for one suite, a merge for several."""
     if len(stage.parts) == 1:
-        return suite_data(root, stage.suites[0])
-    return root / "data" / "stages" / stage.text
+        return layout.data_dir(root, stage.suites[0])
+    return layout.merged_dir(root, stage.text)
 
 
 def run_dir(root: Path, sequence: str, method: str, seed: int, i: int) -> Path:
-    return root / "runs" / "continual" / folder(sequence) / method / f"seed{seed}" / f"stage{i + 1}"
+    return layout.stage_run_dir(root, folder(sequence), method, seed, i)
 
 
 def eval_path(root: Path, sequence: str, method: str, seed: int, i: int, suite: str) -> Path:
-    base = root / "eval" / "continual" / folder(sequence) / method / f"seed{seed}"
-    return base / f"stage{i + 1}" / f"{suite}.json"
+    return layout.stage_eval_path(root, folder(sequence), method, seed, i, suite)
 
 
 # ----------------------------------------------------------------------------- work
@@ -185,11 +187,12 @@ def eval_config(spec: Spec, suite: str, seed: int) -> stages.PipelineConfig:
 def check(spec: Spec) -> None:
     """Every configuration the run builds, and datasets already there that are too small."""
     for suite, k in demands(spec.sequences).items():
-        collected = _collected_per_task(suite_data(spec.root, suite))
+        data = layout.data_dir(spec.root, suite)
+        collected = _collected_per_task(data)
         if collected is not None and collected < k:
             raise ValueError(
                 f"a stage asks for {k} demonstrations per {suite} task, but "
-                f"{suite_data(spec.root, suite)} holds {collected}; use another --out"
+                f"{data} holds {collected}; use another --out"
             )
         stages.check_pipeline(collected_config(spec, suite, k), spec.root)
     for seq in spec.sequences:
@@ -217,14 +220,13 @@ def _collected_per_task(data: Path) -> int | None:
 
 
 def plan(spec: Spec) -> list[dict]:
-    from arfm.data.episodes import COLLECTION_FILE
+    """Each suite's data, each merged stage dataset, then every chain's stages: the training
+    and the evaluation on each suite seen so far."""
     from arfm.data.labels import LABELS_FILE
 
     items = []
     for suite in demands(spec.sequences):
-        data = suite_data(spec.root, suite)
-        items.append({"what": f"collect {suite}", "done": (data / COLLECTION_FILE).is_file()})
-        items.append({"what": f"label {suite}", "done": (data / LABELS_FILE).is_file()})
+        items += protocols.data_items(spec.root, suite)
     merged = {}
     for seq in spec.sequences:
         for stage in parse_sequence(seq):
@@ -264,13 +266,9 @@ def prepare_data(spec: Spec) -> None:
     from arfm.locks import OutputLock
 
     for suite, k in demands(spec.sequences).items():
-        data = suite_data(spec.root, suite)
+        # the label record in eval/SUITE, as by every protocol; the stages' evaluations elsewhere
         cfg = collected_config(spec, suite, k)
-        stages.stage_collect(replace(cfg, seed=0), data)
-        # kept in eval/SUITE, as by every protocol; the stages' evaluations are elsewhere
-        stages.label_suite(
-            cfg, data, spec.root / "eval" / suite, [spec.root / "eval" / "continual"]
-        )
+        protocols.prepare_data(cfg, spec.root, suite, [layout.chains_eval_dir(spec.root)])
     for seq in spec.sequences:
         for stage in parse_sequence(seq):
             path = stage_data(spec.root, stage)
@@ -283,7 +281,7 @@ def prepare_data(spec: Spec) -> None:
                     shutil.rmtree(path, ignore_errors=True)  # a merge cut short
                     stages.say(f"merging the stage dataset {stage.text}")
                     sources = [
-                        Source(str(suite_data(spec.root, s)), Selection(episodes_per_task=k))
+                        Source(str(layout.data_dir(spec.root, s)), Selection(episodes_per_task=k))
                         for s, k in stage.parts
                     ]
                     merge_datasets(sources, path, progress=spec.progress)
@@ -341,16 +339,14 @@ def load(spec: Spec) -> dict:
         for method in spec.methods:
             for i in range(len(stages_)):
                 for suite in seen(stages_, i):
-                    found = {}
-                    for seed in spec.seeds:
-                        p = eval_path(spec.root, seq, method, seed, i, suite)
-                        if p.is_file():
-                            found[seed] = read_result(p)
-                    out.setdefault(seq, {}).setdefault(method, {}).setdefault(i, {})[suite] = found
+                    paths = {k: eval_path(spec.root, seq, method, k, i, suite) for k in spec.seeds}
+                    by_suite = out.setdefault(seq, {}).setdefault(method, {}).setdefault(i, {})
+                    by_suite[suite] = read_seeds(paths)
     return out
 
 
 def missing(spec: Spec) -> list[str]:
+    """The (sequence, method, seed) chains with an evaluation missing, one line each."""
     lines = []
     for seq, by_method in load(spec).items():
         for method, by_stage in by_method.items():
@@ -510,3 +506,85 @@ def _yerr(cells: list[Cell]) -> list[list[float]]:
         [100 * (c.sr - c.ci[0]) for c in cells],
         [100 * (c.ci[1] - c.sr) for c in cells],
     ]
+
+
+def pooled(results: dict) -> dict:
+    """results.json's cells: :func:`load`'s, each seed's episodes pooled."""
+    return {
+        seq: {
+            m: {
+                f"stage{i + 1}": {
+                    suite: dataclasses.asdict(pool(list(found.values())))
+                    for suite, found in by_suite.items()
+                }
+                for i, by_suite in by_stage.items()
+            }
+            for m, by_stage in by_m.items()
+        }
+        for seq, by_m in results.items()
+    }
+
+
+# ----------------------------------------------------------------------------- the protocol
+class Continual(Protocol):
+    """Stage sequences (--sequences, else the preset's): plans, runs and reports its chains."""
+
+    name = "continual"
+    noise = (NOISE,)
+    default_methods = tuple(m for m in METHOD_NAMES if m != "fm_oracle")
+    """Every method but the oracle filter, which is undefined where a stage's first k
+    demonstrations of a task hold no clean or pauses episode (k = 2, 5)."""
+
+    def sequences(self, cfg: BenchConfig) -> tuple[str, ...]:
+        """The stage sequences of the run (--sequences, else the preset's)."""
+        return cfg.sequences or cfg.scale.continual
+
+    def suites(self, cfg: BenchConfig) -> tuple[str, ...]:
+        """The suites the sequences use."""
+        return tuple(demands(self.sequences(cfg)))
+
+    def check_options(self, cfg: BenchConfig) -> None:
+        if cfg.suite is not None:
+            raise ValueError(
+                "--suite is not an option of --protocol continual (its suites are those of "
+                "--sequences)"
+            )
+        for seq in self.sequences(cfg):
+            parse_sequence(seq)
+        if cfg.arms:
+            raise ValueError("--arms is not an option of --protocol continual (see --sequences)")
+
+    def spec(self, cfg: BenchConfig) -> Spec:
+        return Spec(
+            root=Path(cfg.out),
+            sequences=self.sequences(cfg),
+            methods=cfg.methods,
+            seeds=cfg.seeds,
+            base=functools.partial(
+                protocols.pipeline_config, cfg
+            ),  # picklable: stages run in processes
+            progress=cfg.progress,
+        )
+
+    def plan(self, cfg: BenchConfig) -> list[dict]:
+        return plan(self.spec(cfg))
+
+    def check(self, cfg: BenchConfig) -> None:
+        check(self.spec(cfg))
+
+    def check_run_lengths(self, cfg: BenchConfig) -> None:
+        """Nothing to check: the stage evaluations have no training summary beside them."""
+
+    def run(self, cfg: BenchConfig) -> None:
+        run(self.spec(cfg), cfg.jobs)
+
+    def report(self, cfg: BenchConfig) -> Report:
+        """The continual tables and plots, what is missing, the pooled SRs."""
+        spec = self.spec(cfg)
+        results = load(spec)
+        text = protocols.head(cfg) + tables(spec, results)
+        for seq in spec.sequences:
+            name = f"continual_{folder(seq)}.png"
+            if plot(Path(cfg.out) / name, spec, results, seq) is not None:
+                text += f"\n![{seq}]({name})\n"
+        return Report(text, missing(spec), pooled(results))

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from arfm.bench import stages
+from arfm.bench import protocols, stages
+from arfm.bench.protocol import Entry, Protocol, Unit, entries
 from arfm.bench.report import (
     Cell,
     grid_table,
@@ -31,15 +33,17 @@ from arfm.bench.report import (
     pool_seeds,
 )
 
+if TYPE_CHECKING:
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.presets import BenchPreset
+
 NOISE = (0.1, 0.15, 0.2)
 
 
 @dataclass(frozen=True)
-class Shot:
+class Shot(Unit):
     """One few-shot unit: a method trained on the first k demonstrations of each task."""
 
-    name: str
-    method: str
     k: int
 
     def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
@@ -94,3 +98,30 @@ def plot_fewshot(path: Path, results: dict, methods, ks, suite: str) -> Path | N
     return plot_sr_vs_noise(
         path, found, f"few-shot, suite {suite}", xlabel="demonstrations per task k"
     )
+
+
+class FewShot(Protocol):
+    """Every method at every k of the preset's grid, on the preset's few-shot suite."""
+
+    name = "fewshot"
+    noise = NOISE
+
+    def preset_suites(self, preset: BenchPreset) -> tuple[str, ...]:
+        return (preset.fewshot_suite,)
+
+    def units(self, cfg: BenchConfig) -> list[Entry]:
+        return entries(shots(cfg.methods, cfg.scale.fewshot_k), cfg.methods)
+
+    def episodes_per_task(self, preset: BenchPreset) -> int:
+        """At least the largest k (the first k of a task are its k demonstrations)."""
+        return max(preset.episodes_per_task, *preset.fewshot_k)
+
+    def tables(self, cfg: BenchConfig, results: dict) -> str:
+        """The few-shot tables and the plot of SR against k."""
+        suite = cfg.suites[0]
+        ks = cfg.scale.fewshot_k
+        text = protocols.head(cfg) + fewshot_tables(results[suite], cfg.methods, ks, suite)
+        path = plot_fewshot(Path(cfg.out) / "fewshot.png", results[suite], cfg.methods, ks, suite)
+        if path is not None:
+            text += f"\n\n![SR against k]({path.name})\n"
+        return text + protocols.diagnostics_table(cfg)

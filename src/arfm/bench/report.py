@@ -72,6 +72,11 @@ def read_result(path: str | Path) -> dict:
 _REDO = "move it away and run the bench again to evaluate that unit anew"
 
 
+def read_seeds(paths: Mapping[int, Path]) -> dict[int, dict]:
+    """seed -> :func:`read_result` for every seed whose evaluation file is there."""
+    return {seed: read_result(path) for seed, path in paths.items() if path.is_file()}
+
+
 def pool(results: Sequence[Mapping]) -> Cell:
     """Pool runner results (``eval/tasks`` with per-episode ``successes``) of several seeds."""
     successes = n = 0

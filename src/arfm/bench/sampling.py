@@ -25,21 +25,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from arfm.bench import stages
+from arfm.bench import protocols, stages
+from arfm.bench.protocol import Entry, Protocol, Unit, entries
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool
 from arfm.objectives.registry import get_method
+
+if TYPE_CHECKING:
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.presets import BenchPreset
 
 TEMPERATURES = (0.25, 0.5, 1.0)
 NOISE = (0.0, 0.2)
 
 
 @dataclass(frozen=True)
-class Draw:
+class Draw(Unit):
     """One arm: a method and how its frames are drawn (None: uniformly, as the paper)."""
 
-    name: str
-    method: str
     unit: str | None = None
     temperature: float = 1.0
 
@@ -140,3 +144,26 @@ def plot_sampling(path: Path, results: dict) -> Path | None:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+class Sampling(Protocol):
+    """The arms of --methods on the preset's first suite."""
+
+    name = "sampling"
+    noise = NOISE
+
+    def preset_suites(self, preset: BenchPreset) -> tuple[str, ...]:
+        return preset.suites[:1]
+
+    def units(self, cfg: BenchConfig) -> list[Entry]:
+        return entries(draws(), cfg.methods)  # --methods splits the arms, as in the ablation
+
+    def tables(self, cfg: BenchConfig, results: dict) -> str:
+        """The sampling protocol's table and plot, for its one suite."""
+        suite = cfg.suites[0]
+        text = protocols.head(cfg) + f"Suite {suite}.\n\n"
+        text += sampling_table(results[suite], protocols.run_summaries(cfg, suite))
+        path = plot_sampling(Path(cfg.out) / "sampling.png", results[suite])
+        if path is not None:
+            text += f"\n\n![SR per arm]({path.name})\n"
+        return text

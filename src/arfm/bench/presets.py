@@ -1,0 +1,127 @@
+"""The bench presets: the scale of an `arfm bench` run (suites, demonstrations, training length,
+evaluation episodes) and the grids of the protocols that have one (few-shot k, continual stage
+sequences). docs/benchmark.md says what each preset was chosen for."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchPreset:
+    """The scale of a bench run (built by keyword)."""
+
+    suites: tuple[str, ...]
+    """Suites, each trained and evaluated on its own."""
+    episodes_per_task: int
+    """Demonstrations collected per task."""
+    image_size: int
+    """Camera size of the datasets (for the image reward components)."""
+    train_preset: str
+    """Training preset of pi0_mini."""
+    steps: int
+    """Training steps per run."""
+    lam: float
+    """ARFM's lambda (10 for state-go / state-lgo: alpha* near 1 there; 1.0 for the demo-preset
+    presets, alpha* about 0.5; see PipelineConfig.lam)."""
+    eval_episodes_per_task: int
+    """Evaluation episodes per task and noise level."""
+    n_action_steps: int | None = None
+    """Evaluation: actions executed per predicted chunk (none: the policy's own, 10)."""
+    eval_max_steps: int | None = None
+    """Evaluation: every episode's step limit (none: each task's own)."""
+    tasks: tuple[str, ...] = ()
+    """Restrict every suite to these tasks (empty: all)."""
+    suite_tasks: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    """Restrict these suites to these tasks (over ``tasks``)."""
+    fewshot_suite: str = "long"
+    """The suite of the few-shot protocol (the paper: its long-horizon suite)."""
+    fewshot_k: tuple[int, ...] = (10, 20, 30)
+    """Demonstrations per task of the few-shot protocol."""
+    continual: tuple[str, ...] = ("L30>L15+G15", "L20>L10+G10", "L10>L5+G5>L2+G2+O2")
+    """Stage sequences of the continual protocol (the paper's three)."""
+
+
+BENCH_PRESETS: dict[str, BenchPreset] = {
+    # For tests: seconds.
+    "ci": BenchPreset(
+        suites=("tiny",),
+        episodes_per_task=3,
+        image_size=32,
+        train_preset="tiny",
+        steps=6,
+        lam=1.0,
+        eval_episodes_per_task=2,
+        eval_max_steps=40,  # a 6-step policy fails: its episodes would run to the 150-step limit
+        fewshot_suite="tiny",
+        fewshot_k=(1, 2),
+        continual=("G2>G1+O1",),
+        suite_tasks={"goal": ("door-unlock-v3",), "object": ("coffee-push-v3",)},
+    ),
+    # The demo's four goal tasks at the demo's scale, for several seeds.
+    "state-goal4": BenchPreset(
+        suites=("goal",),
+        episodes_per_task=30,
+        image_size=32,
+        train_preset="demo",
+        steps=1000,
+        lam=1.0,
+        eval_episodes_per_task=20,
+        tasks=("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3"),
+    ),
+    # The comparison with the ranking reward: the full goal and object suites, 35 demonstrations
+    # per task (5 per corruption profile), the bench training preset at the length its learning
+    # curve chose (benchmarks/learning_curve.py), 20 evaluation episodes per task and seed: 480
+    # per cell. lambda = 10 from training diagnostics only (results/bench/lambda_calibration.json):
+    # (4e^2 - 2e) * sigma_L^2 / sigma_R of a calibration run, so that alpha* is on average RWR's
+    # fixed alpha = 1 / beta = 1 and arfm vs rwr compares adaptive with fixed at equal strength.
+    "state-go": BenchPreset(
+        suites=("goal", "object"),
+        episodes_per_task=35,
+        image_size=32,
+        train_preset="bench",
+        steps=8000,
+        lam=10.0,
+        eval_episodes_per_task=20,
+    ),
+    # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
+    # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, where
+    # the learning curve's oracle gap (29 points) is as wide as at 4000 or 8000, for a quarter of
+    # the cost; 5 evaluation episodes per task and seed (a long episode that fails runs to its
+    # step limit of up to 500: 80 episodes of `long` took 100 s in one process); n_action_steps
+    # 5, which lifted every run over the preset's 10 on evaluation seed 1 (results/object-oracle/,
+    # not the bench's states). Measured since: at 2000 steps rwr and arfm do not beat fm on goal
+    # (arfm leads fm by 11.7 points at 4000 steps, trails by 4.6 at 2000; docs/results.md, "Ablation"), so
+    # this preset resolves the oracle gap, not the weighted methods.
+    "state-lgo": BenchPreset(
+        suites=("long", "goal", "object"),
+        episodes_per_task=35,
+        image_size=32,
+        train_preset="bench",
+        steps=2000,
+        lam=10.0,
+        eval_episodes_per_task=5,
+        n_action_steps=5,
+    ),
+    # One whole suite, state mode: about an hour on 2 CPU cores.
+    "state-goal": BenchPreset(
+        suites=("goal",),
+        episodes_per_task=20,
+        image_size=32,
+        train_preset="demo",
+        steps=1000,
+        lam=1.0,
+        eval_episodes_per_task=20,
+    ),
+    # The three disjoint suites, state mode: a few hours on 2 CPU cores.
+    "state": BenchPreset(
+        suites=("goal", "object", "long"),
+        episodes_per_task=30,
+        image_size=32,
+        train_preset="demo",
+        steps=2000,
+        lam=1.0,
+        eval_episodes_per_task=30,
+    ),
+}
