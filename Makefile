@@ -16,7 +16,7 @@ PYTHON312 ?= $(shell \
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint env lock clean
+.PHONY: demo test test-fast lint env lock clean
 
 $(STAMP): pyproject.toml requirements.lock
 	@if [ -z "$(PYTHON312)" ]; then \
@@ -43,6 +43,12 @@ lint: $(STAMP)
 # session fixtures it needs (collected datasets, tiny models) for itself.
 test: lint
 	$(BIN)/python -m pytest -n auto --maxprocesses 4
+
+# The inner loop: the tests that need no simulator, no LeRobot model, no second process and are
+# not marked slow (the maths, configurations, data, labels, CLI); CI runs everything (make test).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n auto --maxprocesses 4 -q \
+		-m "not slow and not sim and not lerobot and not distributed"
 
 demo: $(STAMP)
 	$(BIN)/arfm demo

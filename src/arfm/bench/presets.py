@@ -70,12 +70,10 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         eval_episodes_per_task=20,
         tasks=("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3"),
     ),
-    # The comparison with the ranking reward: the full goal and object suites, 35 demonstrations
-    # per task (5 per corruption profile), the bench training preset at the length its learning
-    # curve chose (benchmarks/learning_curve.py), 20 evaluation episodes per task and seed: 480
-    # per cell. lambda = 10 from training diagnostics only (results/bench/lambda_calibration.json):
-    # (4e^2 - 2e) * sigma_L^2 / sigma_R of a calibration run, so that alpha* is on average RWR's
-    # fixed alpha = 1 / beta = 1 and arfm vs rwr compares adaptive with fixed at equal strength.
+    # The comparison of methods: the full goal and object suites, 35 demonstrations per task (5 per
+    # corruption profile), the bench training preset at the length its learning curve chose, 20
+    # evaluation episodes per task and seed; lambda = 10 from training diagnostics only (the
+    # reasons and figures: docs/benchmark.md, "Bench presets").
     "state-go": BenchPreset(
         suites=("goal", "object"),
         episodes_per_task=35,
@@ -86,14 +84,9 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         eval_episodes_per_task=20,
     ),
     # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
-    # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, where
-    # the learning curve's oracle gap (29 points) is as wide as at 4000 or 8000, for a quarter of
-    # the cost; 5 evaluation episodes per task and seed (a long episode that fails runs to its
-    # step limit of up to 500: 80 episodes of `long` took 100 s in one process); n_action_steps
-    # 5, which lifted every run over the preset's 10 on evaluation seed 1 (results/object-oracle/,
-    # not the bench's states). Measured since: at 2000 steps rwr and arfm do not beat fm on goal
-    # (arfm leads fm by 11.7 points at 4000 steps, trails by 4.6 at 2000; docs/results.md, "Ablation"), so
-    # this preset resolves the oracle gap, not the weighted methods.
+    # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, 5
+    # evaluation episodes per task and seed, n_action_steps 5 (why, with the figures:
+    # docs/benchmark.md, "Bench presets").
     "state-lgo": BenchPreset(
         suites=("long", "goal", "object"),
         episodes_per_task=35,
