@@ -7,6 +7,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+BENCH_LAM = 10.0
+"""ARFM's lambda on the losses of the `bench` training preset, calibrated from training
+diagnostics alone, (4e^2 - 2e) sigma_L^2 / sigma_R of a calibration run, so that alpha* is on
+average RWR's fixed alpha = 1 (results/bench/lambda_calibration.json, docs/benchmark.md); the
+paper's 5e-4 would pin alpha* at alpha_min there."""
+DEMO_PRESET_LAM = 1.0
+"""ARFM's lambda for the bench presets that train with the `demo` training preset."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class BenchPreset:
@@ -23,8 +31,7 @@ class BenchPreset:
     steps: int
     """Training steps per run."""
     lam: float
-    """ARFM's lambda (10 for state-go / state-lgo: alpha* near 1 there; 1.0 for the demo-preset
-    presets, alpha* about 0.5; see PipelineConfig.lam)."""
+    """ARFM's lambda (BENCH_LAM with the bench training preset, DEMO_PRESET_LAM with demo's)."""
     eval_episodes_per_task: int
     """Evaluation episodes per task and noise level."""
     n_action_steps: int | None = None
@@ -51,7 +58,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         image_size=32,
         train_preset="tiny",
         steps=6,
-        lam=1.0,
+        lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=2,
         eval_max_steps=40,  # a 6-step policy fails: its episodes would run to the 150-step limit
         fewshot_suite="tiny",
@@ -66,7 +73,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         image_size=32,
         train_preset="demo",
         steps=1000,
-        lam=1.0,
+        lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=20,
         tasks=("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3"),
     ),
@@ -80,7 +87,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         image_size=32,
         train_preset="bench",
         steps=8000,
-        lam=10.0,
+        lam=BENCH_LAM,
         eval_episodes_per_task=20,
     ),
     # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
@@ -93,7 +100,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         image_size=32,
         train_preset="bench",
         steps=2000,
-        lam=10.0,
+        lam=BENCH_LAM,
         eval_episodes_per_task=5,
         n_action_steps=5,
     ),
@@ -104,7 +111,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         image_size=32,
         train_preset="demo",
         steps=1000,
-        lam=1.0,
+        lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=20,
     ),
     # The three disjoint suites, state mode: a few hours on 2 CPU cores.
@@ -114,7 +121,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         image_size=32,
         train_preset="demo",
         steps=2000,
-        lam=1.0,
+        lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=30,
     ),
 }

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from arfm.bench.presets import BENCH_LAM
 from arfm.bench.report import read_result
+from arfm.core.settings import AlphaSolverConfig
 from arfm.io import atomic_write_json
 from arfm.objectives.registry import PAPER_METHODS, check_methods
 
@@ -46,11 +48,11 @@ class PipelineConfig:
     """Training steps per method."""
     methods: tuple[str, ...] = PAPER_METHODS
     """Methods to train and compare (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations; default: the paper's methods and the oracle)."""
-    lam: float | Literal["auto"] = 10.0
-    """ARFM's lambda (units: loss^2 per advantage), or auto (calibrated over the run to target_ess, docs/algorithm.md); 10: the bench's calibration from training diagnostics, (4e^2 - 2e) sigma_L^2 / sigma_R with sigma_L^2 = 0.42 measured on goal data, so that alpha* is on average RWR's fixed 1 (results/bench/lambda_calibration.json); the paper's 5e-4 would pin it at alpha_min."""
-    target_ess: float = 0.8
+    lam: float | Literal["auto"] = BENCH_LAM
+    """ARFM's lambda (units: loss^2 per advantage), or auto (calibrated over the run to target_ess, docs/algorithm.md); the default is the bench's calibration (arfm.bench.presets.BENCH_LAM)."""
+    target_ess: float = AlphaSolverConfig.target_ess
     """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
-    iters: int = 20
+    iters: int = AlphaSolverConfig.iters
     """M: Algorithm 1's bisection steps (arfm)."""
     noise: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3)
     """Action-noise sigmas of the evaluation."""

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import torch
 
-from arfm.core.settings import auto_constant
+from arfm.core.settings import AlphaSolverConfig, auto_constant
 
 
 class LamCalibrator(torch.nn.Module):
@@ -50,7 +50,11 @@ class LamCalibrator(torch.nn.Module):
     and returns lambda_t as a 0-dim float64 tensor on their device.
     """
 
-    def __init__(self, target_ess: float = 0.8, decay: float = 0.99) -> None:
+    def __init__(
+        self,
+        target_ess: float = AlphaSolverConfig.target_ess,
+        decay: float = AlphaSolverConfig.auto_decay,
+    ) -> None:
         super().__init__()
         if not 0 <= decay < 1:
             raise ValueError(f"the decay of lam auto must be in [0, 1), got {decay}")
