@@ -6,13 +6,15 @@ import typing
 import pytest
 
 from arfm.objectives.registry import (
-    LEROBOT_METHODS,
     METHOD_NAMES,
     METHODS,
     PAPER_METHODS,
-    PLUGIN_METHODS,
     get_method,
+    method_names,
 )
+
+LEROBOT_METHODS = method_names("lerobot")
+PLUGIN_METHODS = method_names("plugin")
 
 
 def test_every_entry_point_offers_the_registry_s_methods():
@@ -21,9 +23,9 @@ def test_every_entry_point_offers_the_registry_s_methods():
     from arfm.bench.config import BenchConfig
     from arfm.bench.stages import PipelineConfig
     from arfm.policies.lerobot import cli as plugin_cli
-    from arfm.train.config import Method, ObjectiveConfig
+    from arfm.train.config import ObjectiveConfig
 
-    assert typing.get_args(Method) == METHOD_NAMES
+    assert method_names() == METHOD_NAMES  # nothing registered beyond the built-in ones
     assert BenchConfig("multitask", "ci", (0,), "o").methods == METHOD_NAMES
     assert PipelineConfig().methods == PAPER_METHODS  # the demo's comparison
     assert set(PAPER_METHODS) < set(METHOD_NAMES)
@@ -31,12 +33,16 @@ def test_every_entry_point_offers_the_registry_s_methods():
     add_arguments(parser)
     args = parser.parse_args(["--protocol", "multitask"])
     assert cfg_io.build(BenchConfig, args).methods == METHOD_NAMES
-    choices = typing.get_args(typing.get_type_hints(plugin_cli.PluginOptions)["method"])
-    assert choices == PLUGIN_METHODS == ("fm", "rwr", "arfm")
+    assert PLUGIN_METHODS == ("fm", "rwr", "arfm")
     parser = argparse.ArgumentParser()
     plugin_cli.add_arguments(parser)
-    with pytest.raises(SystemExit):
-        parser.parse_args(["src", "dst", "--method", "reinbot"])
+    args = parser.parse_args(["src", "dst", "--method", "reinbot"])
+    assert plugin_cli.run(args) == 2  # not available inside lerobot-train
+    with pytest.raises(
+        ValueError, match=r"objective\.method must be one of fm, fm_oracle, rwr, arfm"
+    ):
+        ObjectiveConfig(method="ppo")
+    assert [m for m in METHOD_NAMES if not get_method(m).advantages] == ["fm", "fm_oracle"]
     for name in METHOD_NAMES:
         assert ObjectiveConfig(method=name).build().name == name
 
@@ -58,7 +64,6 @@ def test_the_specs_say_where_a_method_runs():
 def test_the_plugin_section_nests_the_objectives_own_configs():
     """One definition of the solver's and rwr's settings: the plugin's section holds the very
     configs arfm train's --objective.* holds (their defaults are written once, there)."""
-    import typing
 
     from arfm.policies.lerobot.plugin import PluginObjective
     from arfm.train.config import ObjectiveConfig

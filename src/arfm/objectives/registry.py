@@ -50,6 +50,9 @@ class MethodSpec:
     data: tuple[tuple[str, Any], ...] = ()
     """DataConfig fields the method sets (advantage sampling), as (name, value) pairs; they
     replace the run's own values of those fields."""
+    advantages: bool = True
+    """Whether it reads the dataset's labels (``arfm label``): for its weights, its sampler or
+    its conditioning."""
 
 
 # The objectives are built by functions that import their module when called: the registry (its
@@ -87,7 +90,7 @@ def _reinbot(c: Any) -> Objective:
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
-        MethodSpec("fm", "plain flow matching (pi0): uniform weights", _fm()),
+        MethodSpec("fm", "plain flow matching (pi0): uniform weights", _fm(), advantages=False),
         MethodSpec(
             "fm_oracle",
             "an oracle reference, not a method: fm on the clean and pauses demonstrations only, "
@@ -96,6 +99,7 @@ METHODS: dict[str, MethodSpec] = {
             _fm("fm_oracle"),
             profiles=ORACLE_PROFILES,
             plugin=False,
+            advantages=False,
         ),
         MethodSpec(
             "rwr",
@@ -146,11 +150,29 @@ METHODS: dict[str, MethodSpec] = {
     )
 }
 METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
+"""The built-in methods (:func:`method_names` also lists those registered later)."""
 PAPER_METHODS: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
 """The paper's comparison (pi0's fm, RWR, ReinboT, ARFM) and the oracle reference: what `arfm
 demo` trains unless told otherwise."""
-PLUGIN_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.plugin)
-LEROBOT_METHODS: tuple[str, ...] = tuple(m for m, s in METHODS.items() if s.lerobot)
+
+
+def register(spec: MethodSpec) -> None:
+    """Add a method: ``arfm train --method``, the bench's and the demo's ``--methods`` and the
+    lerobot-train plugin (``plugin=True``) accept it from then on (docs/design.md, "How to add a
+    method"). Its name must be new."""
+    if spec.name in METHODS:
+        raise ValueError(f"a method named {spec.name!r} is registered already")
+    METHODS[spec.name] = spec
+
+
+def method_names(route: str = "train") -> tuple[str, ...]:
+    """The registered methods available on ``route``: train (arfm train, bench, demo), lerobot
+    (arfm train with a LeRobot policy) or plugin (inside lerobot-train)."""
+    if route == "train":
+        return tuple(METHODS)
+    if route not in ("lerobot", "plugin"):
+        raise ValueError(f"route must be train, lerobot or plugin, got {route!r}")
+    return tuple(m for m, s in METHODS.items() if getattr(s, route))
 
 
 def check_methods(names, option: str = "--methods") -> None:

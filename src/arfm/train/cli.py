@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.train.config import METHODS, TrainConfig
+from arfm.train.config import TrainConfig
 from arfm.train.presets import DEFAULT_PRESETS, PRESETS, default_preset, for_lerobot, get_preset
 
 #: Short options for the fields set most often: --steps is --run.steps, and so on.
@@ -175,8 +175,6 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = build_config(args)
-        if config.objective.method not in METHODS:
-            raise ValueError(f"--method must be one of {METHODS}")
         how = "--preset" if hasattr(args, "preset") else f"the default for {config.policy_name}"
         print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
         trainer = Trainer(config, resume=args.resume, progress=args.progress)

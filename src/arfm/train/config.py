@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
 from arfm.core.settings import AlphaSolverConfig
-from arfm.objectives.registry import METHOD_NAMES, get_method
+from arfm.objectives.registry import get_method, method_names
 from arfm.objectives.settings import ARFMConfig, RWRConfig
 from arfm.policies.lerobot.config import LeRobotConfig
 from arfm.policies.settings import Pi0MiniConfig, RecapConfig, ReinboTConfig
@@ -20,9 +20,6 @@ from arfm.train.tracking import WandbConfig
 
 if TYPE_CHECKING:
     from arfm.objectives.base import Objective
-
-Method = Literal[METHOD_NAMES]  # the registry's names (arfm.objectives.registry)
-METHODS: tuple[str, ...] = METHOD_NAMES
 
 
 @dataclass(frozen=True)
@@ -118,8 +115,8 @@ class OptimConfig:
 class ObjectiveConfig:
     """How the per-sample flow-matching losses are weighted, and what is added to them."""
 
-    method: Method = "arfm"
-    """fm (pi0: uniform), fm_oracle (fm on the clean and pauses demonstrations only: an oracle reference that needs recorded corruption profiles), rwr (softmax(R / beta)), arfm (softmax(alpha* R), adaptive), reinbot (uniform, plus ReinboT's return-to-go head and gated fusion) or recap (uniform, the actions conditioned on an improvement indicator from the advantages)."""
+    method: str = "arfm"
+    """A method of the registry (arfm.objectives.registry): fm (pi0: uniform), fm_oracle (fm on the clean and pauses demonstrations only: an oracle reference that needs recorded corruption profiles), rwr (softmax(R / beta)), arfm (softmax(alpha* R), adaptive), reinbot (uniform, plus ReinboT's return-to-go head and gated fusion) or recap (uniform, the actions conditioned on an improvement indicator from the advantages)."""
     solver: AlphaSolverConfig = field(default_factory=AlphaSolverConfig)
     """Algorithm 1's settings (arfm)."""
     rwr: RWRConfig = field(default_factory=RWRConfig)
@@ -132,8 +129,10 @@ class ObjectiveConfig:
     """RECAP's improvement indicator, its dropout and the guidance weight (recap)."""
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"objective.method must be one of {METHODS}, got {self.method!r}")
+        if self.method not in method_names():
+            raise ValueError(
+                f"objective.method must be one of {', '.join(method_names())}, got {self.method!r}"
+            )
 
     def build(self) -> Objective:
         return get_method(self.method).build(self)
@@ -203,11 +202,9 @@ class TrainConfig:
                 "with --data.profiles for another selection)"
             )
         if self.lerobot.kind and not spec.lerobot:
-            from arfm.objectives.registry import LEROBOT_METHODS
-
             raise ValueError(
                 f"--method {spec.name} trains pi0_mini's {spec.policy} variant; with --policy "
-                f"lerobot:* use {', '.join(LEROBOT_METHODS)}"
+                f"lerobot:* use {', '.join(method_names('lerobot'))}"
             )
 
     @property

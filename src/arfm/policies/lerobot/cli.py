@@ -14,7 +14,7 @@ from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.core.settings import LEROBOT_SOLVER
-from arfm.objectives.registry import PLUGIN_METHODS
+from arfm.objectives.registry import get_method, method_names
 
 SOLVER = LEROBOT_SOLVER  # the defaults, written once there
 
@@ -27,8 +27,8 @@ class PluginOptions:
     """Pretrained LeRobot folder (config.json, model.safetensors)."""
     dst: str = ""
     """New folder: SRC's files linked, config.json naming arfm_<type> with the plugin's section arfm (method, labels, solver, rwr, tiny)."""
-    method: Literal[PLUGIN_METHODS] = "arfm"
-    """The objective lerobot-train trains with."""
+    method: str = "arfm"
+    """The objective lerobot-train trains with: a method of the registry available inside it (fm, rwr, arfm)."""
     labels: str | None = None
     """Dataset root with arfm_labels.parquet (rwr and arfm need it)."""
     lam: float | Literal["auto"] = SOLVER.lam
@@ -48,7 +48,11 @@ def run(args: argparse.Namespace) -> int:
     if not (opts.src and opts.dst):
         print("arfm lerobot-plugin: error: give SRC and DST", file=sys.stderr)
         return 2
-    if opts.method != "fm" and not opts.labels:
+    if opts.method not in method_names("plugin"):
+        print(f"arfm lerobot-plugin: error: --method must be one of "
+              f"{', '.join(method_names('plugin'))}", file=sys.stderr)  # fmt: skip
+        return 2
+    if get_method(opts.method).advantages and not opts.labels:
         print(f"arfm lerobot-plugin: error: --method {opts.method} needs --labels DATA_ROOT "
               "(labelled with `arfm label --dataset DATA_ROOT`)", file=sys.stderr)  # fmt: skip
         return 2

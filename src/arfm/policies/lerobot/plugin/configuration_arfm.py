@@ -10,7 +10,6 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pi0.configuration_pi0 import PI0Config
@@ -18,7 +17,7 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
 from arfm.core.settings import LEROBOT_SOLVER, AlphaSolverConfig
-from arfm.objectives.registry import PLUGIN_METHODS
+from arfm.objectives.registry import get_method, method_names
 from arfm.objectives.settings import RWRConfig
 
 SECTION = "arfm"
@@ -31,8 +30,8 @@ class PluginObjective:
     """The plugin's section (``--policy.arfm.*``): the objective, nested as arfm train's
     ``--objective.*``, and where its advantages come from."""
 
-    method: Literal[PLUGIN_METHODS] = "arfm"
-    """fm (uniform), rwr (softmax(R / beta)) or arfm (softmax(alpha* R), alpha* per batch)."""
+    method: str = "arfm"
+    """A method of the registry available inside lerobot-train: fm (uniform), rwr (softmax(R / beta)) or arfm (softmax(alpha* R), alpha* per batch)."""
     labels: str | None = None
     """Dataset root holding arfm_labels.parquet (`arfm label --dataset ROOT`); rwr/arfm need it."""
     solver: AlphaSolverConfig = field(default_factory=lambda: LEROBOT_SOLVER)
@@ -43,16 +42,16 @@ class PluginObjective:
     """Build a tiny random model offline instead of the stock sizes (pi0/pi05; tests, laptops)."""
 
     def __post_init__(self) -> None:
-        if self.method not in PLUGIN_METHODS:
+        if self.method not in method_names("plugin"):
             raise ValueError(
-                f"policy.arfm.method must be one of {', '.join(PLUGIN_METHODS)}, got "
+                f"policy.arfm.method must be one of {', '.join(method_names('plugin'))}, got "
                 f"{self.method!r}"
             )
 
     def check_labels(self) -> None:
         """rwr and arfm need labels (checked by the policy config, not here: the section's
         defaults must build without them)."""
-        if self.method != "fm" and not self.labels:
+        if get_method(self.method).advantages and not self.labels:
             raise ValueError(
                 f"policy.arfm.method={self.method} needs advantages: pass "
                 "--policy.arfm.labels=DATA_ROOT (labelled with `arfm label --dataset DATA_ROOT`)"
