@@ -221,7 +221,7 @@ def test_gripper_threshold_auto_is_the_midpoint_of_the_1st_and_99th_percentiles(
 
 def test_known_layouts_keep_their_gripper_convention(tmp_path):
     # A Meta-World dataset whose gripper is held closed, with noise: its midpoint is not 0,
-    # but the layout's convention (closed above 0) is what auto uses, as before.
+    # but the layout's convention (closed above 0) is what auto uses.
     rng = np.random.default_rng(3)
     episodes = []
     for _ in range(2):

@@ -249,7 +249,7 @@ def test_a_failed_episodes_last_segment_earns_no_similarity_credit(failures):
     for c in presets.SIMILARITY:
         np.testing.assert_array_equal(new.loc[last & failed, c], -1.0)
         np.testing.assert_array_equal(new.loc[~(last & failed), c], old.loc[~(last & failed), c])
-        assert (old.loc[last & failed, c] > -1.0).any()  # credit there before (e)
+        assert (old.loc[last & failed, c] > -1.0).any()  # credit there with the goal kept
     assert (new["reward"] <= 0).all()
     adv_new, adv_old = (t.groupby("episode_index")["advantage"].mean() for t in (new, old))
     lead_new, lead_old = adv_new[2] - adv_new[3], adv_old[2] - adv_old[3]
@@ -261,7 +261,7 @@ def test_a_failed_episodes_last_segment_earns_no_similarity_credit(failures):
 
 def test_without_a_success_record_no_episode_counts_as_failed(failures):
     """(e) needs to know an episode failed: with ``--success none`` (no outcome), nothing is
-    floored; the similarity terms are those of the default before (e)."""
+    floored; the similarity terms are those of failed_last_frame_goal=True."""
     none = label_dataset(failures, quick(success=None)).table.to_pandas()
     old_cfg = quick(success=None, reward=RewardConfig(failed_last_frame_goal=True))
     old = label_dataset(failures, old_cfg).table.to_pandas()

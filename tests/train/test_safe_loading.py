@@ -1,4 +1,4 @@
-"""Checkpoints run no code when loaded (issue: nothing executed), and old ones still load."""
+"""Checkpoints run no code when loaded, in either checkpoint layout."""
 
 import pickle
 import random

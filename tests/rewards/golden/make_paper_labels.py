@@ -2,10 +2,9 @@
 
     MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python -m tests.rewards.golden.make_paper_labels
 
-The tables were first written by the labeller as it was before the default preset existed
-(commit 7bb1f9b), so ``test_paper_preset_reproduces_the_golden_labels`` pins the literal reward
-of docs/rewards.md (integer columns bit for bit, floats to the last bits, which differ between
-CPUs). Rerunning this script on one machine must leave the files unchanged; a diff there means the
+The tables pin the ``paper`` preset's literal reward of docs/rewards.md
+(``test_paper_preset_reproduces_the_golden_labels``: integer columns bit for bit, floats to the
+last bits, which differ between CPUs). Rerunning this script on one machine must leave the files unchanged; a diff there means the
 paper preset's labels changed.
 """
 
