@@ -4,7 +4,14 @@ import math
 
 import pytest
 
-from arfm.eval.metrics import Z_95, negative_backward_transfer, success_rate, wilson_interval
+from arfm.eval.metrics import (
+    Z_95,
+    negative_backward_transfer,
+    newcombe_interval,
+    seed_bootstrap_difference,
+    success_rate,
+    wilson_interval,
+)
 
 
 def test_z_is_the_two_sided_95_percent_normal_quantile():
@@ -64,3 +71,69 @@ def test_nbt_refuses_mismatched_or_empty_inputs():
         negative_backward_transfer([], [])
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         negative_backward_transfer([1.5], [0.5])
+
+
+@pytest.mark.parametrize(
+    ("k1", "n1", "k2", "n2", "low", "high"),
+    [  # Newcombe (1998), Statistics in Medicine 17:873, Table II, method 10
+        (56, 70, 48, 80, 0.0524, 0.3339),
+        (9, 10, 3, 10, 0.1705, 0.8090),
+        (6, 7, 2, 7, 0.0582, 0.8062),
+        (5, 56, 0, 29, -0.0381, 0.1926),
+    ],
+)
+def test_newcombe_interval_matches_the_published_examples(k1, n1, k2, n2, low, high):
+    got = newcombe_interval(k1, n1, k2, n2)
+    assert got == pytest.approx((low, high), abs=5e-5)
+    swapped = newcombe_interval(k2, n2, k1, n1)  # the difference the other way round
+    assert swapped == pytest.approx((-got[1], -got[0]), abs=1e-12)
+
+
+def _reference_bootstrap(a, b, n_boot, rng):
+    """The two-level bootstrap as a slow loop over explicit episode lists (paired seeds)."""
+    import numpy as np
+
+    eps_a = [np.array([1] * k + [0] * (n - k)) for k, n in a]
+    eps_b = [np.array([1] * k + [0] * (n - k)) for k, n in b]
+    out = []
+    for _ in range(n_boot):
+        idx = rng.integers(0, len(a), len(a))
+        draw_a = [rng.choice(eps_a[i], len(eps_a[i])) for i in idx]
+        draw_b = [rng.choice(eps_b[i], len(eps_b[i])) for i in idx]
+        out.append(np.concatenate(draw_a).mean() - np.concatenate(draw_b).mean())
+    return np.quantile(out, [0.025, 0.975])
+
+
+def test_seed_bootstrap_matches_a_slow_reference_loop():
+    import numpy as np
+
+    a, b = [(30, 40), (22, 40), (35, 40)], [(20, 40), (25, 40), (18, 40)]
+    point, low, high = seed_bootstrap_difference(a, b, n_boot=20_000, seed=1)
+    assert point == pytest.approx(87 / 120 - 63 / 120)
+    ref_low, ref_high = _reference_bootstrap(a, b, 4000, np.random.default_rng(2))
+    assert low == pytest.approx(ref_low, abs=0.015) and high == pytest.approx(ref_high, abs=0.015)
+    assert seed_bootstrap_difference(a, b, n_boot=500, seed=3) == seed_bootstrap_difference(
+        a, b, n_boot=500, seed=3
+    )  # reproducible for a seed
+
+
+def test_seeds_that_disagree_widen_the_interval_beyond_the_episode_only_one():
+    steady = [(20, 40), (20, 40), (20, 40)]
+    spread = [(5, 40), (20, 40), (35, 40)]  # the same pooled SR, seeds far apart
+    ref = [(20, 40), (20, 40), (20, 40)]
+    _, lo_steady, hi_steady = seed_bootstrap_difference(steady, ref, seed=0)
+    _, lo_spread, hi_spread = seed_bootstrap_difference(spread, ref, seed=0)
+    assert hi_spread - lo_spread > 1.5 * (hi_steady - lo_steady)
+    newcombe = newcombe_interval(60, 120, 60, 120)
+    assert lo_spread < newcombe[0] and hi_spread > newcombe[1]
+    # one seed each: the episodes alone, close to Newcombe's interval
+    _, low, high = seed_bootstrap_difference([(300, 400)], [(260, 400)], seed=0)
+    assert (low, high) == pytest.approx(newcombe_interval(300, 400, 260, 400), abs=0.01)
+
+
+def test_seed_bootstrap_refuses_what_it_cannot_pair():
+    with pytest.raises(ValueError, match="as many seeds"):
+        seed_bootstrap_difference([(1, 2)], [(1, 2), (2, 2)])
+    assert seed_bootstrap_difference([(1, 2)], [(1, 2), (2, 2)], paired=False, n_boot=10)
+    with pytest.raises(ValueError, match="successes <= episodes"):
+        seed_bootstrap_difference([(3, 2)], [(1, 2)])

@@ -1,4 +1,6 @@
-"""Evaluation metrics of docs/benchmark.md: success rate with its 95% Wilson interval, and NBT."""
+"""Evaluation metrics of docs/benchmark.md: success rate with its 95% Wilson interval, NBT, and
+intervals on the difference of two methods' success rates (Newcombe's, and a bootstrap over
+training seeds and episodes)."""
 
 from __future__ import annotations
 
@@ -37,6 +39,65 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     low = 0.0 if successes == 0 else center - half
     high = 1.0 if successes == n else center + half
     return low, high
+
+
+def newcombe_interval(k1: int, n1: int, k2: int, n2: int, z: float = Z_95) -> tuple[float, float]:
+    """The interval of p1 - p2 = k1/n1 - k2/n2 from the two Wilson intervals (Newcombe 1998,
+    method 10, the hybrid score interval):
+
+        L = d - sqrt((p1 - l1)^2 + (u2 - p2)^2),   U = d + sqrt((u1 - p1)^2 + (p2 - l2)^2)
+
+    It treats every episode as independent, so it leaves out the spread between training seeds
+    (:func:`seed_bootstrap_difference` keeps it)."""
+    p1, p2 = k1 / n1, k2 / n2
+    (l1, u1), (l2, u2) = wilson_interval(k1, n1, z), wilson_interval(k2, n2, z)
+    d = p1 - p2
+    return d - math.hypot(p1 - l1, u2 - p2), d + math.hypot(u1 - p1, p2 - l2)
+
+
+def seed_bootstrap_difference(
+    a: Sequence[tuple[int, int]],
+    b: Sequence[tuple[int, int]],
+    *,
+    paired: bool = True,
+    n_boot: int = 10_000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """The pooled SR of ``a`` minus that of ``b`` with a percentile interval from a two-level
+    bootstrap: training seeds drawn with replacement, then each drawn seed's episodes with
+    replacement. ``a`` and ``b`` hold (successes, episodes) per training seed; ``paired`` draws
+    the same seed indices for both (seed k of each method shares its data order and
+    initialisation, as the bench trains them), else each method's seeds apart.
+
+    Redrawing a seed's n episodes from its own success rate p is a Binomial(n, p) count, which
+    is how the episodes are drawn here. Returns (difference, low, high)."""
+    import numpy as np
+
+    if not a or not b:
+        raise ValueError("a difference needs at least one training seed per method")
+    if paired and len(a) != len(b):
+        raise ValueError(f"paired seeds need as many seeds per method, got {len(a)} and {len(b)}")
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    rng = np.random.default_rng(seed)
+
+    def draws(cells, idx):
+        k, n = (np.array([c[i] for c in cells], dtype=np.int64) for i in (0, 1))
+        if (n < 1).any() or (k < 0).any() or (k > n).any():
+            raise ValueError(f"each seed needs 0 <= successes <= episodes >= 1, got {cells}")
+        successes = rng.binomial(n[idx], k[idx] / n[idx])
+        return successes.sum(axis=1) / n[idx].sum(axis=1)
+
+    ia = rng.integers(0, len(a), size=(n_boot, len(a)))
+    ib = ia if paired else rng.integers(0, len(b), size=(n_boot, len(b)))
+    diffs = draws(a, ia) - draws(b, ib)
+    point = sum(k for k, _ in a) / sum(n for _, n in a) - sum(k for k, _ in b) / sum(
+        n for _, n in b
+    )
+    tail = (1 - level) / 2
+    low, high = np.quantile(diffs, [tail, 1 - tail])
+    return point, float(low), float(high)
 
 
 def negative_backward_transfer(
