@@ -21,14 +21,43 @@ def test_console_script_is_installed_and_answers_help():
     assert result.returncode == 0 and "Adaptive Reinforced Flow Matching" in result.stdout
 
 
-def test_every_subcommand_has_help(capsys):
-    import pytest
+def _configs():
+    """Each command's configuration classes and the fields it does not offer as an option."""
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.stages import PipelineConfig
+    from arfm.envs.collect import CollectConfig
+    from arfm.eval.cli import EvalOptions
+    from arfm.eval.config import RunnerConfig
+    from arfm.eval.libero_cli import LiberoOptions
+    from arfm.policies.lerobot.cli import PluginOptions
+    from arfm.rewards.config import LabelConfig
+    from arfm.train.config import TrainConfig
 
-    for command in ("demo", "train", "label", "collect", "eval", "bench", "env"):
-        with pytest.raises(SystemExit) as done:
-            main([command, "--help"])
-        assert done.value.code == 0
-        assert f"usage: arfm {command}" in capsys.readouterr().out
+    return {
+        "demo": [(PipelineConfig, {"init_from"})],
+        "train": [(TrainConfig, {"preset", "lerobot.kind"})],  # --preset, --policy.type by hand
+        "label": [(LabelConfig, set())],
+        "collect": [(CollectConfig, set())],
+        "eval": [(EvalOptions, set()), (RunnerConfig, {"noise_std"})],  # --noise: one per sigma
+        "bench": [(BenchConfig, set())],
+        "libero": [(LiberoOptions, set())],
+        "lerobot-plugin": [(PluginOptions, {"src", "dst"})],  # positional: SRC DST
+    }
+
+
+@pytest.mark.parametrize("command", [*_SUBCOMMANDS])
+def test_every_subcommand_offers_every_field_of_its_configuration(command, capsys):
+    from arfm import config as cfg_io
+
+    with pytest.raises(SystemExit) as done:
+        main([command, "--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert f"usage: arfm {command}" in out
+    for cls, skipped in _configs().get(command, []):
+        fields = [name for name, _, _ in cfg_io.iter_leaves(cls) if name not in skipped]
+        missing = [name for name in fields if f"--{name} " not in out and f"--{name}\n" not in out]
+        assert not missing, f"arfm {command} --help lacks {missing}"
 
 
 def test_env_reports_versions(capsys):
