@@ -9,7 +9,8 @@ from safetensors.torch import load_file
 
 from arfm.data.labels import LABELS_FILE, dataset_fingerprint, write_labels
 from arfm.train.checkpoint import checkpoint_at, load_policy, resolve_checkpoint
-from arfm.train.loop import EpochSampler, Trainer, TrainingError
+from arfm.train.loop import Trainer, TrainingError
+from arfm.train.sampling import EpochSampler
 from tests.synthetic import make_metaworld_like
 from tests.train.conftest import tiny_config
 

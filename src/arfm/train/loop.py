@@ -16,44 +16,45 @@ state and the step count make the rest of the run bit-identical to an uninterrup
 
 Multi-GPU: ``accelerate launch --multi_gpu --num_processes N -m arfm train ...``; each process
 draws its own slice of the global batch, and the ARFM statistics are global (arfm.core).
+
+What a run is built from and checked against before its first step is :mod:`arfm.train.build`;
+where a resumed run goes on from, :mod:`arfm.train.resume`; what it reports per logged step
+(train_log.jsonl, trackers, the weighting monitor, the progress bar), :mod:`arfm.train.steplog`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import json
 import math
 import os
 import shutil
-import sys
-import time
 from pathlib import Path
 
 import torch
-from tqdm.auto import tqdm
 
-from arfm import config as cfg_io
 from arfm.core.flow import sample_time
 from arfm.core.reduce import weighted_loss
-from arfm.data.chunks import FrameStore, Selection
-from arfm.io import open_text_nofollow
-from arfm.locks import LOCK_FILE, OutputBusyError, OutputLock
+from arfm.locks import LOCK_FILE
 from arfm.objectives.base import objective_state
 from arfm.threads import configure_threads
+from arfm.train import build, tracking
 from arfm.train import checkpoint as ckpt_io
-from arfm.train import diagnostics, tracking
 from arfm.train.augment import augment, draw_factors
 from arfm.train.config import TrainConfig
+from arfm.train.errors import TrainingError
 from arfm.train.optim import EMA, build_optimizer, learning_rate, set_learning_rate
 from arfm.train.policy import build_policy, load_pretrained
-from arfm.train.sampling import SEED_STRIDE, AdvantageSampler, EpochSampler
+from arfm.train.resume import (
+    ResumePoint,
+    cut_log,
+    find_resume_point,
+    refuse_existing_run,
+    restore_state,
+)
+from arfm.train.sampling import SEED_STRIDE
+from arfm.train.steplog import StepLogger
 
 LOG_FILE = "train_log.jsonl"
-
-
-class TrainingError(RuntimeError):
-    """The run cannot start or go on; the message says why and what to do."""
 
 
 def default_out(config: TrainConfig) -> Path:
@@ -61,134 +62,8 @@ def default_out(config: TrainConfig) -> Path:
     return Path("runs") / f"{config.preset}-{kind}{config.objective.method}-seed{config.run.seed}"
 
 
-def policy_keys(p) -> list[str]:
-    """The dataset columns a policy reads, from its config (pi0_mini's or a LeRobot policy's)."""
-    keys = [p.state_key]
-    keys += list(p.cameras) if p.obs_mode == "pixels" else [p.env_state_key]
-    return keys
-
-
 def step_generator(seed: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed * SEED_STRIDE + step)
-
-
-def _absolute(path: str) -> str:
-    return os.path.abspath(os.path.expanduser(path)) if path else path
-
-
-def resolve_paths(config: TrainConfig) -> TrainConfig:
-    """The configuration with the paths it reads absolute, and ``--policy.path`` resolved to the
-    pretrained folder it names (a hub id to its cached snapshot, a run to its newest checkpoint):
-    what train_config.json records, so the record says what was read from wherever it is read."""
-    lerobot = config.lerobot
-    if lerobot.path:
-        from arfm.policies.lerobot.factory import pretrained_folder
-
-        lerobot = dataclasses.replace(lerobot, path=str(pretrained_folder(lerobot.path)))
-    if lerobot.tokenizer and Path(lerobot.tokenizer).expanduser().is_dir():  # else a hub id
-        lerobot = dataclasses.replace(lerobot, tokenizer=_absolute(lerobot.tokenizer))
-    return dataclasses.replace(
-        config,
-        lerobot=lerobot,
-        data=dataclasses.replace(config.data, dataset=_absolute(config.data.dataset)),
-        run=dataclasses.replace(
-            config.run, out=_absolute(config.run.out), init_from=_absolute(config.run.init_from)
-        ),
-    )
-
-
-def check_dataset(config: TrainConfig) -> Path:
-    root = Path(config.data.dataset)
-    if not config.data.dataset:
-        raise TrainingError(
-            "no dataset: pass --dataset.root DIR (a LeRobotDataset v3.0 root; --dataset DIR for "
-            "short), or --dataset.repo_id ID of one downloaded before"
-        )
-    if not (root / "meta" / "info.json").is_file():
-        raise TrainingError(f"{root} is not a LeRobotDataset root (no meta/info.json)")
-    from arfm.data.episodes import DatasetError, open_dataset
-
-    try:
-        open_dataset(root)  # a broken dataset is reported as such, not as a label problem
-    except (DatasetError, FileNotFoundError) as err:
-        raise TrainingError(f"the dataset cannot be used: {err}") from None
-    return root
-
-
-def check_inputs(config: TrainConfig, label_columns: tuple[str, ...] = ()):
-    """Everything that can be checked before the first step; returns the label table, or None
-    when neither the objective (advantages) nor the policy (``label_columns``) needs labels."""
-    root = check_dataset(config)
-    objective = config.objective.build()
-    needs_advantages = objective.needs_advantages or config.data.sampling == "advantage"
-    columns = (("advantage",) if needs_advantages else ()) + tuple(label_columns)
-    if not columns:
-        return None
-    who = f"--method {objective.name}"
-    if config.data.sampling == "advantage" and not objective.needs_advantages:
-        who = "--data.sampling advantage"
-    from arfm.data.labels import LABELS_FILE, LabelTable
-
-    if not (root / LABELS_FILE).is_file():
-        raise TrainingError(
-            f"{who} needs labels ({', '.join(columns)}), but {root} has none "
-            f"({LABELS_FILE}): run `arfm label --dataset {root}` first"
-        )
-    try:
-        labels = LabelTable.load(root)
-    except ValueError as err:  # stale or invalid labels; the message says what to do
-        raise TrainingError(f"the labels do not match the dataset: {err}") from None
-    missing = [c for c in columns if c not in labels.columns]
-    if missing:
-        raise TrainingError(
-            f"{who} needs the label columns {', '.join(missing)}, which the "
-            f"labels in {root} lack: re-run `arfm label --dataset {root}`"
-        )
-    return labels
-
-
-def label_stats(labels, index: torch.Tensor, columns: tuple[str, ...]) -> dict:
-    """Mean and std of label ``columns`` over the frames ``index`` (the training selection), in
-    the layout of :meth:`FrameStore.stats`."""
-    out = {}
-    for column in columns:
-        v = labels.lookup(index, column).double()
-        out[column] = {"mean": [v.mean().item()], "std": [v.std(unbiased=False).item()]}
-    return out
-
-
-def cut_log(log: Path, step: int) -> None:
-    """Rewrite the training log ``log`` to its rows up to ``step`` (a resumed run goes on from
-    there). A last line that is not JSON is what a run killed while writing it leaves: it is
-    dropped, with a note; a broken line before the last one is an error naming the file."""
-    lines = log.read_text().splitlines()
-    kept = []
-    for number, line in enumerate(lines, 1):
-        if not line:
-            continue
-        try:
-            row = json.loads(line)
-            at = int(row["step"])
-        except (ValueError, KeyError, TypeError) as err:
-            if number == len(lines):
-                print(f"arfm train: note: dropped the torn last line of {log}", file=sys.stderr)
-                break
-            raise TrainingError(
-                f"--resume: {log} line {number} is not a training log row ({err}): move the file "
-                "away to resume without it"
-            ) from None
-        if at <= step:
-            kept.append(line)
-    ckpt_io.atomic_write_text(log, "".join(k + "\n" for k in kept))
-
-
-def _missing_folders(path: Path) -> list[Path]:
-    """``path`` and those of its parents that do not exist yet, innermost first."""
-    missing = []
-    while not path.exists() and path != path.parent:
-        missing.append(path)
-        path = path.parent
-    return missing
 
 
 class Trainer:
@@ -196,256 +71,124 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, resume: bool = False, progress: bool = True):
         try:
-            config = resolve_paths(config)
+            config = build.resolve_paths(config)
         except FileNotFoundError as err:
             raise TrainingError(f"cannot build the policy: {err}") from None
         self.out = Path(config.run.out) if config.run.out else default_out(config)
-        if self.out.exists() and not self.out.is_dir():
-            raise TrainingError(f"--out {self.out} is a file: give a folder for the run")
-        if config.data.dataset:
-            data, out = Path(config.data.dataset).resolve(), self.out.resolve()
-            if out == data or data in out.parents:
-                raise TrainingError(
-                    f"--out {self.out} is inside the dataset {data}: the run's files would change "
-                    "the dataset's folder; choose an output folder outside it"
-                )
+        build.check_out(self.out, config)
         self.progress = progress
         self.start_step = 0
+        self.saved_step = 0
         self._lock = None
-        made = _missing_folders(self.out)  # the run's folder and the parents it will create
+        made = build.missing_folders(self.out)  # the run's folder and the parents it will create
         try:
             self._setup(config, resume)
         except BaseException:
             self.close()
-            # A run refused before it started leaves nothing behind (the lock made the folders).
-            leftover = set(os.listdir(self.out)) if self.out.is_dir() else {"?"}
-            if made and leftover <= {LOCK_FILE}:
-                shutil.rmtree(self.out, ignore_errors=True)
-                for folder in made[1:]:
-                    with contextlib.suppress(OSError):
-                        folder.rmdir()  # only while empty
+            self._remove_refused(made)
             raise
 
-    def _setup(self, config: TrainConfig, resume: bool) -> None:
-        from accelerate import Accelerator
+    def _remove_refused(self, made: list[Path]) -> None:
+        """A run refused before it started leaves nothing behind (the lock made the folders)."""
+        leftover = set(os.listdir(self.out)) if self.out.is_dir() else {"?"}
+        if made and leftover <= {LOCK_FILE}:
+            shutil.rmtree(self.out, ignore_errors=True)
+            for folder in made[1:]:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()  # only while empty
 
+    # ------------------------------------------------------------------ set-up
+    def _setup(self, config: TrainConfig, resume: bool) -> None:
         try:
             tracking.check(config.run.tensorboard, config.wandb)
         except tracking.MissingPackage as err:
             raise TrainingError(str(err)) from None
-        resume_ckpt, resume_state = None, {}
-        if resume:  # the checkpoint's training state is read once, here
-            resume_ckpt, resume_state, config = self._resume_config(config)
-        elif ckpt_io.has_last(self.out / ckpt_io.CHECKPOINTS):
-            raise TrainingError(
-                f"{self.out} already holds a run: pass --resume to continue it, or choose "
-                "another --out"
-            )
+        point = self._resume_point(config, resume)  # the checkpoint's state, read once
         self.config = config
-        self.threads = configure_threads(config.run.threads or resume_state.get("threads"))
-        check_dataset(config)
+        started_with = point.threads if point is not None else None
+        self.threads = configure_threads(config.run.threads or started_with)
+        build.check_dataset(config)
         from arfm.data.labels import dataset_fingerprint
 
         self.dataset_fingerprint = dataset_fingerprint(config.data.dataset)
-        self.saved_step = 0
-        # First, so that each process builds its policy on its own device.
-        mp = config.run.mixed_precision
-        if mp == "auto":
-            mp = "bf16" if torch.cuda.is_available() else "no"
-        handlers = []
-        if config.lerobot.kind:  # LeRobot's models hold parameters a step never uses (lm heads)
-            from accelerate.utils import DistributedDataParallelKwargs
+        self._setup_accelerator()  # first, so that each process builds its policy on its device
+        policy = self._build_policy(point)
+        self._setup_labels(policy)
+        self._setup_objective()
+        self._setup_data(policy)
+        self._setup_optimizer(policy)
+        self.sampler = build.build_sampler(config, self.labels, self.store, self.world)
+        self._prefetch, self._pending = None, {}
+        if point is not None:
+            self._restore(point)
 
-            handlers.append(DistributedDataParallelKwargs(find_unused_parameters=True))
-        self.accelerator = Accelerator(
-            mixed_precision=mp, cpu=not torch.cuda.is_available(), kwargs_handlers=handlers
-        )
+    def _resume_point(self, config: TrainConfig, resume: bool) -> ResumePoint | None:
+        """The checkpoint ``--resume`` continues; a fresh run must not overwrite one."""
+        if resume:
+            return find_resume_point(self.out, config)
+        refuse_existing_run(self.out)
+        return None
+
+    def _setup_accelerator(self) -> None:
+        self.accelerator = build.build_accelerator(self.config)
         self.rank = self.accelerator.process_index
         self.world = self.accelerator.num_processes
         if self.accelerator.is_main_process:  # before anything is written into the folder
-            try:
-                self._lock = OutputLock(self.out, "arfm train").acquire()
-            except OutputBusyError as err:
-                raise TrainingError(str(err)) from None
-            except OSError as err:
-                raise TrainingError(f"cannot write into --out {self.out}: {err}") from None
-        device = self.accelerator.device
+            self._lock = build.acquire_lock(self.out)
+
+    def _build_policy(self, point: ResumePoint | None) -> torch.nn.Module:
+        """The policy, on this process's device: a resumed LeRobot policy from its checkpoint
+        (the run's own weights, processors and normalisation statistics), else built from the
+        configuration and, with ``--run.init_from``, given another run's weights."""
+        config, device = self.config, self.accelerator.device
         torch.manual_seed(config.run.seed)
         try:
-            if resume_ckpt is not None and config.lerobot.kind:
-                # The run's own weights, processors and normalisation statistics.
-                policy = load_pretrained(resume_ckpt, device=device)
-            else:
-                policy = build_policy(config, work_dir=self.out, device=device)
-                if config.run.init_from and resume_ckpt is None:
-                    self._init_weights(policy, config.run.init_from)
+            if point is not None and config.lerobot.kind:
+                return load_pretrained(point.checkpoint, device=device)
+            policy = build_policy(config, work_dir=self.out, device=device)
+            if config.run.init_from and point is None:
+                build.init_weights(policy, config.run.init_from)
+            return policy
         except (FileNotFoundError, ValueError) as err:
             raise TrainingError(f"cannot build the policy: {err}") from err
+
+    def _setup_labels(self, policy: torch.nn.Module) -> None:
+        """The label table, with the columns the objective and the policy read."""
         self.pc = policy.config
         self.label_columns = tuple(getattr(policy, "label_columns", ()))
-        self.labels = check_inputs(config, self.label_columns)
-        self.objective = config.objective.build()
+        self.labels = build.check_inputs(self.config, self.label_columns)
+
+    def _setup_objective(self) -> None:
+        self.objective = self.config.objective.build()
         self.objective_state = objective_state(self.objective)  # lam auto's running statistics
         if self.objective_state is not None:
-            self.objective_state.to(device)
+            self.objective_state.to(self.accelerator.device)
 
-        self.store = FrameStore(
-            config.data.dataset,
-            policy_keys(self.pc),
-            self.pc.horizon,
-            Selection(config.data.tasks, config.data.episodes_per_task, config.profiles),
-            progress=self.progress and self.accelerator.is_main_process,
-            camera_memory_gb=config.data.camera_memory_gb,
-        )
-        if hasattr(policy, "normalizer"):  # pi0_mini; LeRobot's processors bring their own
-            self._check_policy_fits_data()
+    def _setup_data(self, policy: torch.nn.Module) -> None:
+        """The frame store, and the policy fitted to it: pi0_mini's normaliser (LeRobot's
+        processors bring their own) and recap's per-task thresholds of its label columns."""
+        main = self.accelerator.is_main_process
+        self.store = build.open_store(self.config, self.pc, self.progress and main)
+        if hasattr(policy, "normalizer"):
+            build.check_policy_fits_data(self.config.policy, self.store)
             stats = self.store.stats()
-            stats.update(label_stats(self.labels, self.store.index, self.label_columns))
+            stats.update(build.label_stats(self.labels, self.store.index, self.label_columns))
             policy.normalizer.set_stats(stats)
-        if hasattr(policy, "fit_labels"):  # recap: per-task thresholds of its label columns
+        if hasattr(policy, "fit_labels"):
             columns = {c: self.labels.lookup(self.store.index, c) for c in self.label_columns}
             policy.fit_labels(columns, self.store.task_index)
+
+    def _setup_optimizer(self, policy: torch.nn.Module) -> None:
+        config = self.config
         self.ema = EMA(policy, config.optim.ema_decay) if config.optim.ema_decay else None
         optimizer = build_optimizer(policy.parameters(), config.optim)
         self.policy, self.optimizer = self.accelerator.prepare(policy, optimizer)
-        if config.data.sampling == "advantage":
-            self.sampler = AdvantageSampler(
-                self.labels.advantages(self.store.index).double(),
-                self.store.task_index,
-                self.store.episode_index,
-                config.data,
-                self.world,
-                config.run.seed,
-            )
-        else:
-            self.sampler = EpochSampler(
-                len(self.store), config.data.batch_size, self.world, config.run.seed
-            )
-        self._prefetch, self._pending = None, {}
-        if resume_ckpt is not None:
-            self._load_state(resume_ckpt, resume_state)
 
-    # ------------------------------------------------------------------ set-up helpers
-    def _resume_config(self, config: TrainConfig):
-        saved_path = self.out / ckpt_io.CONFIG_FILE
-        try:
-            ckpt = ckpt_io.resolve_checkpoint(self.out)
-        except (FileNotFoundError, ValueError) as err:
-            raise TrainingError(f"--resume: {err}") from err
-        if ckpt_io.is_old_layout(ckpt):
-            raise TrainingError(
-                f"--resume: {self.out} holds checkpoints of arfm's earlier layout ({ckpt.name}), "
-                f"which --resume does not continue (checkpoints are now {ckpt_io.CHECKPOINTS}/"
-                f"NNNNNN/{{{ckpt_io.PRETRAINED},{ckpt_io.STATE_DIR}}}, LeRobot's layout): train "
-                f"the run again in a new --out; its checkpoints still load for `arfm eval "
-                f"--checkpoint {self.out}` and --run.init_from"
-            )
-        if not saved_path.is_file():
-            raise TrainingError(
-                f"--resume: {self.out} has no {ckpt_io.CONFIG_FILE}: it is not a run folder of "
-                "arfm train"
-            )
-        saved = ckpt_io.load_config(saved_path)
-        state = ckpt_io.load_training_state(ckpt)
-        at = ckpt_io.checkpoint_step(ckpt)
-        if config.run.steps < at:
-            raise TrainingError(
-                f"--resume: the run in {self.out} is at step {at} already; --steps "
-                f"{config.run.steps} is below it (pass --steps {at} or more to go on)"
-            )
-        # Only the length of the run (and where its metrics go besides train_log.jsonl) may
-        # change on resume; anything else would not be "exact". The folder may have moved
-        # (run.out), and the dataset too if it holds the same data.
-        run = dataclasses.replace(
-            config.run, steps=saved.run.steps, out=saved.run.out, threads=saved.run.threads,
-            tensorboard=saved.run.tensorboard,
-        )  # fmt: skip
-        mine = dataclasses.replace(config, run=run, wandb=saved.wandb)
-        if self._same_dataset(mine.data.dataset, saved.data.dataset, state):
-            mine = dataclasses.replace(
-                mine, data=dataclasses.replace(mine.data, dataset=saved.data.dataset)
-            )
-        if mine != saved:
-            was, now = cfg_io.flatten(saved), cfg_io.flatten(mine)
-            diffs = [
-                f"--{k} ({was[k]!r} in the run, {now[k]!r} now)" for k in was if was[k] != now[k]
-            ]
-            raise TrainingError(
-                f"--resume: {'; '.join(diffs)} differ from the run in {self.out}; only --steps "
-                f"may change (its configuration is in {saved_path})"
-            )
-        return ckpt, state, config
-
-    @staticmethod
-    def _init_weights(policy, source: str) -> None:
-        """--run.init_from: the weights of another pi0_mini run of the same architecture."""
-        if not hasattr(policy, "load_weights"):
-            raise ValueError(
-                "--run.init_from starts pi0_mini from another run; a LeRobot policy starts from "
-                "a pretrained folder with --policy.path"
-            )
-        ckpt = ckpt_io.resolve_checkpoint(Path(source))
-        saved = json.loads((ckpt / "config.json").read_text())
-        if saved != policy.pretrained_config():
-            raise ValueError(
-                f"--run.init_from {source} holds a {saved.get('policy')} policy whose "
-                "configuration differs from this run's: fine-tune with the same preset and method"
-            )
-        policy.load_weights(ckpt)  # the weights that run is evaluated with (its EMA's, if kept)
-        if (ckpt / ckpt_io.OLD_EMA).is_file():  # the earlier layout kept the EMA beside them
-            from arfm.policies.weights import load_into
-
-            load_into(policy, ckpt / ckpt_io.OLD_EMA)
-        # The normaliser is set from this run's data afterwards.
-
-    @staticmethod
-    def _same_dataset(mine: str, saved: str, state: dict) -> bool:
-        """The same data: the content fingerprint the run recorded, wherever the folder is now
-        (a moved copy resumes); a run without one is compared by its folder. A dataset changed in
-        place since the run began (re-collected, relabelled data files) is refused."""
-        same_folder = Path(mine).resolve() == Path(saved).resolve()
-        recorded = state.get("dataset_fingerprint")
-        if recorded is None or not (Path(mine) / "meta" / "info.json").is_file():
-            return same_folder
-        from arfm.data.labels import dataset_fingerprint
-
-        if dataset_fingerprint(mine) == recorded:
-            return True
-        if same_folder:
-            raise TrainingError(
-                f"--resume: the dataset at {mine} changed since the run began (its content "
-                "fingerprint differs from the one the checkpoint recorded): resume on the data "
-                "the run trained on, or start a new run in another --out"
-            )
-        return False
-
-    def _check_policy_fits_data(self) -> None:
-        p, data = self.config.policy, self.store.data
-        dims = {"action": p.action_dim, p.state_key: p.state_dim}
-        if p.obs_mode == "state":
-            dims[p.env_state_key] = p.env_state_dim
-        for key, dim in dims.items():
-            if data[key].shape[1] != dim:
-                raise TrainingError(
-                    f"the dataset's {key} has {data[key].shape[1]} dims, the policy expects {dim}: "
-                    f"set --policy.{'action_dim' if key == 'action' else 'state_dim' if key == p.state_key else 'env_state_dim'}"
-                )
-        for cam in self.store.camera_keys:
-            size = self.store.image_sizes[cam]
-            if size != p.image_size:
-                raise TrainingError(f"{cam} images are {size} px, set --policy.image_size {size}")
-
-    def _load_state(self, ckpt: Path, state: dict) -> None:
+    def _restore(self, point: ResumePoint) -> None:
+        """The checkpoint's state, and the training log cut back to its step."""
         model = self.accelerator.unwrap_model(self.policy)
-        model.load_weights(ckpt)  # the pretrained folder's: the EMA when the run keeps one
-        if self.ema is not None:
-            self.ema.load_state_dict(model.state_dict())
-            ckpt_io.load_training_weights(model, ckpt)
-        self.optimizer.load_state_dict(state["optimizer"])
-        if self.objective_state is not None:
-            self.objective_state.load_state_dict(state["objective"])
-        ckpt_io.restore_rng(state["rng"])
-        self.start_step = int(state["step"])
+        restore_state(point, model, self.optimizer, self.ema, self.objective_state)
+        self.start_step = self.saved_step = point.step
         log = self.out / LOG_FILE
         if log.exists() and self.accelerator.is_main_process:
             cut_log(log, self.start_step)
@@ -538,105 +281,66 @@ class Trainer:
 
     # ------------------------------------------------------------------ the run
     def fit(self) -> Path:
-        cfg = self.config
-        main = self.accelerator.is_main_process
-        if main:
-            self.out.mkdir(parents=True, exist_ok=True)
-            ckpt_io.save_config(self.out / ckpt_io.CONFIG_FILE, cfg)
-        trackers = []
+        self._write_config()
         try:
-            if main:
-                record = cfg_io.to_dict(cfg)
-                resumed = self.start_step > 0
-                trackers = tracking.open_trackers(
-                    cfg.run.tensorboard, cfg.wandb, self.out, record, resumed
-                )
-        except Exception as err:
-            self.close()
-            raise TrainingError(f"cannot start the experiment tracker: {err}") from err
-        # A fresh run starts a clean log (an earlier run killed before its first checkpoint
-        # leaves one); a resumed run appends to the log cut back to its checkpoint.
-        # Opened without following a link: one planted there would be overwritten.
-        log = open_text_nofollow(self.out / LOG_FILE, append=self.start_step > 0) if main else None
-        # Warns while ARFM's weighting is off (alpha* at a clip bound, ESS/B too low); a resumed
-        # run's monitor first replays the log it continues.
-        monitor = (
-            diagnostics.RunMonitor.open(cfg, self.out, self.out / LOG_FILE, self.start_step > 0)
-            if main
-            else None
-        )
-        self.saved_step = self.start_step
-        bar = tqdm(
-            total=cfg.run.steps,
-            initial=self.start_step,
-            desc=f"train {cfg.objective.method}",
-            disable=not (self.progress and main),
-            dynamic_ncols=True,
-        )
-        self.policy.train()
-        tick = time.perf_counter()
-        try:
-            for step in range(self.start_step, cfg.run.steps):
-                metrics = self.train_step(step)
-                done = step + 1
-                if done % cfg.run.log_every == 0 or done == cfg.run.steps:
-                    now = time.perf_counter()
-                    # Losses and the policy's diagnostics are per process; everything else is
-                    # global already (arfm.core).
-                    for key in self.per_process_keys:
-                        metrics[key] = self.accelerator.reduce(metrics[key], reduction="mean")
-                    row = {"step": done, "train/lr": learning_rate(step, cfg.optim)}
-                    row.update({k: float(v) for k, v in metrics.items()})
-                    if isinstance(self.sampler, AdvantageSampler):
-                        # the share of the frames advantage sampling effectively draws from
-                        row["train/sampled_frac"] = self.sampler.effective_fraction
-                        row["train/sampling_temperature"] = self.sampler.temperature
-                    if not math.isfinite(row["train/loss"]):
-                        kept = (
-                            f"the checkpoint of step {self.saved_step} is intact"
-                            if self.saved_step
-                            else "no checkpoint was written"
-                        )
-                        raise TrainingError(
-                            f"the loss is {row['train/loss']} at step {done}: lower --optim.lr or "
-                            f"check the dataset and its labels; {kept}"
-                        )
-                    elapsed = (now - tick) / cfg.run.log_every
-                    row["time/step_s"] = elapsed
-                    row["train/samples_per_s"] = (
-                        cfg.data.batch_size * self.world / max(elapsed, 1e-9)
-                    )
-                    tick = now
-                    if log is not None:
-                        log.write(json.dumps(row) + "\n")
-                        log.flush()
-                    for tracker in trackers:
-                        tracker.log(row, done)
-                    if monitor is not None:
-                        monitor.log(row)
-                    postfix = {"loss": f"{row['train/loss']:.4f}"}
-                    if "train/alpha" in row:
-                        postfix["alpha"] = f"{row['train/alpha']:.3g}"
-                        postfix["ess"] = f"{row['train/ess_frac']:.2f}"
-                    if "train/cond_rms" in row:
-                        postfix["cond"] = f"{row['train/cond_rms']:.3g}"
-                    bar.set_postfix(postfix)
-                bar.update(1)
-                if done % cfg.run.save_every == 0 or done == cfg.run.steps:
-                    self.save(done)
+            with self._step_logger() as logger:
+                self.policy.train()
+                for step in range(self.start_step, self.config.run.steps):
+                    metrics = self.train_step(step)
+                    done = step + 1
+                    if logger.due(done):
+                        row = logger.row(step, metrics, self.per_process_keys)
+                        self._check_loss(row)
+                        logger.write(row)
+                    logger.advance()
+                    if self._save_due(done):
+                        self.save(done)
         finally:
-            bar.close()
-            if monitor is not None:
-                monitor.close()
-            if log is not None:
-                log.close()
-            for tracker in trackers:
-                tracker.close()
-            if self._prefetch is not None:
-                self._prefetch.shutdown(cancel_futures=True)
-                self._prefetch, self._pending = None, {}
+            self._stop_prefetch()
             self.close()
         return self.out
+
+    def _write_config(self) -> None:
+        """train_config.json, the record of the run (the main process's)."""
+        if self.accelerator.is_main_process:
+            self.out.mkdir(parents=True, exist_ok=True)
+            ckpt_io.save_config(self.out / ckpt_io.CONFIG_FILE, self.config)
+
+    def _step_logger(self) -> StepLogger:
+        return StepLogger(
+            self.config,
+            self.out,
+            self.out / LOG_FILE,
+            self.start_step,
+            self.accelerator,
+            self.sampler,
+            self.progress,
+        )
+
+    def _save_due(self, done: int) -> bool:
+        run = self.config.run
+        return done % run.save_every == 0 or done == run.steps
+
+    def _kept(self, written: str) -> str:
+        """What the run leaves when it stops: the last checkpoint it wrote (``written`` says
+        what it holds), or none."""
+        if self.saved_step:
+            return f"the checkpoint of step {self.saved_step} {written}"
+        return "no checkpoint was written"
+
+    def _check_loss(self, row: dict[str, float]) -> None:
+        """The run stops (on every process: the loss is averaged over them) at a loss that is
+        NaN or inf."""
+        if not math.isfinite(row["train/loss"]):
+            raise TrainingError(
+                f"the loss is {row['train/loss']} at step {row['step']}: lower --optim.lr or "
+                f"check the dataset and its labels; {self._kept('is intact')}"
+            )
+
+    def _stop_prefetch(self) -> None:
+        if self._prefetch is not None:
+            self._prefetch.shutdown(cancel_futures=True)
+            self._prefetch, self._pending = None, {}
 
     def close(self) -> None:
         """Release the run folder's lock (``fit`` does it when it ends)."""
@@ -652,14 +356,9 @@ class Trainer:
         ema = self.ema.state_dict() if self.ema is not None else None
         tensors = [*model.state_dict().values(), *(ema.values() if ema else ())]
         if not all(bool(torch.isfinite(t).all()) for t in tensors if t.is_floating_point()):
-            kept = (
-                f"the checkpoint of step {self.saved_step} (finite) is kept"
-                if self.saved_step
-                else "no checkpoint was written"
-            )
             raise TrainingError(
                 f"the weights hold NaN or inf at step {step}, so no checkpoint was written: lower "
-                f"--optim.lr or check the dataset and its labels; {kept}"
+                f"--optim.lr or check the dataset and its labels; {self._kept('(finite) is kept')}"
             )
         if not self.accelerator.is_main_process:
             return None
