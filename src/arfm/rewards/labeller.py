@@ -216,7 +216,7 @@ def _label_dataset(meta, cfg: LabelConfig, repo_id: str | None, on_inputs) -> La
     first = episode_starts(torch.from_numpy(episode_index)).nonzero().flatten().numpy()
     groups = group_index(cfg.group, episode_index, task_index, suites)
     values = {c: np.concatenate([e.components[c] for e in episodes]) for c in used}
-    components, preset_summary = _finish_components(cfg, values, episodes, first, groups)
+    components, preset_summary = presets.dataset_components(cfg, values, episodes, first, groups)
 
     reward = weighted_sum(components)
     rtg = return_to_go(
@@ -453,98 +453,6 @@ def _env_ranking(
     outcome = {e.episode_index: e.success for e in episodes}
     lengths = {e.episode_index: len(e.index) for e in episodes}
     return {"ranking_env_return": ranking(scores, tasks, ranks, outcome, lengths)}
-
-
-def _finish_components(
-    cfg: LabelConfig,
-    values: Mapping[str, np.ndarray],
-    episodes: Sequence[EpisodeLabels],
-    first: np.ndarray,
-    groups: np.ndarray,
-) -> tuple[dict[str, np.ndarray], dict]:
-    """The components [N] from the episodes' values, and what the preset measured on the dataset.
-
-    The paper preset's values are its components. The default preset divides the smoothness and
-    MSE terms by their dataset means, gives a failed episode's last segment no similarity credit,
-    measures progress against its group's reference number of sub-goals S_ref, and charges each failed episode its group's failure cost on
-    its last frame, inside the ``success`` column so that ``reward`` stays the weighted sum of
-    the table's columns (:mod:`arfm.rewards.presets`).
-    """
-    if cfg.reward.preset == "paper":
-        return dict(values), {"name": "paper"}
-    scales = presets.dataset_scales(values)
-    k = {name: getattr(cfg.reward, attr) for name, attr in presets.K_OF.items()}
-    components = presets.apply_scales(values, scales, k)
-    summary = {"name": "default", "scales": scales, "progress": None, "failure_cost": None}
-    won = np.array([bool(e.success) for e in episodes])
-    if not cfg.reward.failed_last_frame_goal:
-        segment = np.concatenate([e.segment for e in episodes])
-        failed = np.array([e.success is False for e in episodes])  # not: unknown outcome
-        unreached = presets.unreached_goal(segment, first, ~failed)
-        for name in presets.SIMILARITY:
-            if name in components:
-                components[name] = np.where(unreached, -1.0, components[name])
-        summary["no_subgoal"] = {
-            "statistic": "frames of a failed episode's last segment: no sub-goal, similarity terms at -1",
-            "n_frames": int(unreached.sum()),
-            "share": float(unreached.mean()),
-        }
-    if "progress" in components:
-        components["progress"], summary["progress"] = _progress(
-            components["progress"], episodes, first, groups, won
-        )
-        summary["progress"]["group_kind"] = cfg.group
-    if "success" in components:
-        cost = presets.failure_costs(weighted_sum(components), first, groups[first], won)
-        last = np.r_[first[1:], len(groups)] - 1
-        success = components["success"].copy()
-        success[last] -= cost / WEIGHTS["success"]
-        components["success"] = success
-        charged = cost[~won]
-        summary["failure_cost"] = {
-            "statistic": "F on the last frame of a failed episode: the costliest successful -G_0 of its group",
-            "n_failed": int((~won).sum()),
-            "mean": float(charged.mean()) if len(charged) else None,
-        }
-    return components, summary
-
-
-def _progress(
-    count: np.ndarray,
-    episodes: Sequence[EpisodeLabels],
-    first: np.ndarray,
-    groups: np.ndarray,
-    won: np.ndarray,
-) -> tuple[np.ndarray, dict]:
-    """The default ``progress`` [N] from the counts n(t) [N], and S_ref per group for the summary."""
-    lengths = np.array([len(e.index) for e in episodes])
-    done_at = np.array(
-        [
-            e.done_frame if e.done_frame is not None else n
-            for e, n in zip(episodes, lengths, strict=True)
-        ]
-    )
-    reached = count[first + np.minimum(done_at, lengths - 1)]
-    most = count[first + lengths - 1]
-    s_ref = presets.reference_subgoals(reached, most, groups[first], won)
-    frame = np.arange(len(count)) - np.repeat(first, lengths)
-    done = frame >= np.repeat(done_at, lengths)
-    per_group = {}
-    for g in np.unique(groups[first]):
-        members = groups[first] == g
-        per_group[str(int(g))] = {
-            "s_ref": float(s_ref[members][0]),
-            "from": "successful episodes" if won[members].any() else "no success: most reached",
-            "n_successful": int(won[members].sum()),
-        }
-    summary = {
-        "statistic": "progress_t = min(n(t), S_ref) / S_ref, n(t) = 1 + gripper-change key frames "
-        "before t (pauses and a failed episode's last frame do not count), 1 from the done frame; "
-        "S_ref: low median of n(done frame) over the group's successful episodes",
-        "group_kind": None,
-        "per_group": per_group,
-    }
-    return presets.progress_cost(count, np.repeat(s_ref, lengths), done), summary
 
 
 def _json_safe(x):

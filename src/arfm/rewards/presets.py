@@ -65,14 +65,26 @@ episode successful or not). docs/rewards.md gives the account for users.
 
 The per-frame success time is the first frame with ``next.success`` where the dataset has the
 column, else the last frame of a successful episode.
+
+Each episode's values are computed on their own (:mod:`arfm.rewards.episode`). The steps that
+read the episodes together, the scales of (a), the failure costs of (c), S_ref of (d) and the
+unreached sub-goals of (e), are :func:`dataset_components`: it turns the concatenated values into
+the table's components and records what it measured for ``arfm_labels.json``.
 """
 
 from __future__ import annotations
 
 import statistics
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from arfm.rewards.components import WEIGHTS, weighted_sum
+from arfm.rewards.config import LabelConfig
+
+if TYPE_CHECKING:
+    from arfm.rewards.inputs import EpisodeLabels
 
 SMOOTHNESS = ("joint_vel", "joint_acc", "action_vel", "action_acc")
 """Components divided by their dataset mean magnitude (a)."""
@@ -177,3 +189,115 @@ def progress_cost(count: np.ndarray, s_ref: np.ndarray, done: np.ndarray) -> np.
     """
     progress = np.minimum(count, s_ref) / s_ref
     return np.where(done, 0.0, progress - 1.0)
+
+
+def dataset_components(
+    cfg: LabelConfig,
+    values: Mapping[str, np.ndarray],
+    episodes: Sequence[EpisodeLabels],
+    first: np.ndarray,
+    groups: np.ndarray,
+) -> tuple[dict[str, np.ndarray], dict]:
+    """The components [N] from the episodes' values, and what the preset measured on the dataset.
+
+    The paper preset's values are its components. The default preset divides the smoothness and
+    MSE terms by their dataset means (a), gives a failed episode's last segment no similarity
+    credit (e), measures progress against its group's reference number of sub-goals S_ref (d),
+    and charges each failed episode its group's failure cost on its last frame (c), inside the
+    ``success`` column so that ``reward`` stays the weighted sum of the table's columns.
+    ``values`` [N] per component, the episodes concatenated in dataset order; ``first`` [E]
+    where each episode starts; ``groups`` [N] each frame's advantage group.
+    """
+    if cfg.reward.preset == "paper":
+        return dict(values), {"name": "paper"}
+    scales = dataset_scales(values)
+    k = {name: getattr(cfg.reward, attr) for name, attr in K_OF.items()}
+    components = apply_scales(values, scales, k)
+    summary = {"name": "default", "scales": scales, "progress": None, "failure_cost": None}
+    won = np.array([bool(e.success) for e in episodes])
+    if not cfg.reward.failed_last_frame_goal:
+        summary["no_subgoal"] = _drop_unreached_goals(components, episodes, first)
+    if "progress" in components:
+        components["progress"], summary["progress"] = _progress(
+            components["progress"], episodes, first, groups, won
+        )
+        summary["progress"]["group_kind"] = cfg.group
+    if "success" in components:
+        components["success"], summary["failure_cost"] = _charge_failures(
+            components, first, groups, won
+        )
+    return components, summary
+
+
+def _drop_unreached_goals(
+    components: dict[str, np.ndarray], episodes: Sequence[EpisodeLabels], first: np.ndarray
+) -> dict:
+    """(e) in place: the similarity terms at -1 on a failed episode's last segment; the count."""
+    segment = np.concatenate([e.segment for e in episodes])
+    failed = np.array([e.success is False for e in episodes])  # not: unknown outcome
+    unreached = unreached_goal(segment, first, ~failed)
+    for name in SIMILARITY:
+        if name in components:
+            components[name] = np.where(unreached, -1.0, components[name])
+    return {
+        "statistic": "frames of a failed episode's last segment: no sub-goal, similarity terms at -1",
+        "n_frames": int(unreached.sum()),
+        "share": float(unreached.mean()),
+    }
+
+
+def _progress(
+    count: np.ndarray,
+    episodes: Sequence[EpisodeLabels],
+    first: np.ndarray,
+    groups: np.ndarray,
+    won: np.ndarray,
+) -> tuple[np.ndarray, dict]:
+    """(d): the default ``progress`` [N] from the counts n(t) [N], and S_ref per group for the
+    summary."""
+    lengths = np.array([len(e.index) for e in episodes])
+    done_at = np.array(
+        [
+            e.done_frame if e.done_frame is not None else n
+            for e, n in zip(episodes, lengths, strict=True)
+        ]
+    )
+    reached = count[first + np.minimum(done_at, lengths - 1)]
+    most = count[first + lengths - 1]
+    s_ref = reference_subgoals(reached, most, groups[first], won)
+    frame = np.arange(len(count)) - np.repeat(first, lengths)
+    done = frame >= np.repeat(done_at, lengths)
+    per_group = {}
+    for g in np.unique(groups[first]):
+        members = groups[first] == g
+        per_group[str(int(g))] = {
+            "s_ref": float(s_ref[members][0]),
+            "from": "successful episodes" if won[members].any() else "no success: most reached",
+            "n_successful": int(won[members].sum()),
+        }
+    summary = {
+        "statistic": "progress_t = min(n(t), S_ref) / S_ref, n(t) = 1 + gripper-change key frames "
+        "before t (pauses and a failed episode's last frame do not count), 1 from the done frame; "
+        "S_ref: low median of n(done frame) over the group's successful episodes",
+        "group_kind": None,
+        "per_group": per_group,
+    }
+    return progress_cost(count, np.repeat(s_ref, lengths), done), summary
+
+
+def _charge_failures(
+    components: Mapping[str, np.ndarray], first: np.ndarray, groups: np.ndarray, won: np.ndarray
+) -> tuple[np.ndarray, dict]:
+    """(c): the ``success`` column [N] with each failed episode's failure cost on its last
+    frame, and the summary of what was charged."""
+    cost = failure_costs(weighted_sum(components), first, groups[first], won)
+    last = np.r_[first[1:], len(groups)] - 1
+    success = components["success"].copy()
+    success[last] -= cost / WEIGHTS["success"]
+    charged = cost[~won]
+    summary = {
+        "statistic": "F on the last frame of a failed episode: the costliest successful -G_0 of its group",
+        "n_failed": int((~won).sum()),
+        "mean": float(charged.mean()) if len(charged) else None,
+    }
+    return success, summary
