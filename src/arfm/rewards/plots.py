@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -16,6 +17,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from arfm.data.labels import atomic_write
+
+if TYPE_CHECKING:
+    from arfm.rewards.compute import FrameLabels
+    from arfm.rewards.summary import EpisodeScores
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -153,37 +158,32 @@ def plot_ranking(
 
 
 def write_plots(
-    directory: Path,
-    table: pa.Table,
-    components: Sequence[str],
-    returns: Mapping[int, float],
-    tasks: Mapping[int, str],
-    profiles: Mapping[int, tuple[str, int | None]],
-    n_episodes: int,
-    scores: Mapping[int, float],
-    success: Mapping[int, bool | None],
-    ranked: Mapping,
+    directory: Path, labels: FrameLabels, scores: EpisodeScores, n_episodes: int
 ) -> dict[str, Path]:
-    """All plots of a run into ``directory`` (components of ``n_episodes`` episodes): name -> file.
-
-    ``scores``: episode -> mean standardised advantage; ``ranked``: their :func:`ranking`.
-    """
+    """All plots of a labelling run into ``directory`` (the components of ``n_episodes``
+    episodes spread over the dataset): name -> file."""
     directory.mkdir(parents=True, exist_ok=True)
+    returns, tasks = scores.returns, scores.tasks
     episodes = sorted(returns)
     picks = sorted({episodes[int(i)] for i in np.linspace(0, len(episodes) - 1, n_episodes)})
     out = {
-        "plot_components": plot_components(directory / "components.png", table, components, picks),
+        "plot_components": plot_components(
+            directory / "components.png", labels.table, labels.used, picks
+        ),
         "plot_returns_per_task": plot_returns_per_task(
             directory / "returns_per_task.png", returns, tasks
         ),
+        "plot_ranking": plot_ranking(
+            directory / "ranking.png",
+            scores.mean_advantage,
+            scores.success,
+            scores.lengths,
+            tasks,
+            scores.ranked,
+        ),
     }
-    ep_col = table.column("episode_index").to_numpy()
-    lengths = dict(zip(*np.unique(ep_col, return_counts=True), strict=True))
-    out["plot_ranking"] = plot_ranking(
-        directory / "ranking.png", scores, success, lengths, tasks, ranked
-    )
-    if profiles:
+    if scores.profiles:
         out["plot_returns_per_profile"] = plot_returns_per_profile(
-            directory / "returns_per_profile.png", returns, tasks, profiles
+            directory / "returns_per_profile.png", returns, tasks, scores.profiles
         )
     return out
