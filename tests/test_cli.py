@@ -85,3 +85,14 @@ def test_help_imports_no_torch_lerobot_or_simulator(command):
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().splitlines()[-1] == "[]"
     assert f"usage: arfm {command or ''}".strip() in result.stdout
+
+
+def test_an_option_has_one_spelling_not_its_prefixes(capsys):
+    from arfm.cli import build_parser
+
+    argv = ["libero", "--checkpoint", "x", "--episodes", "3"]
+    with pytest.raises(SystemExit):
+        build_parser(argv).parse_args(argv)
+    assert "unrecognized arguments: --episodes" in capsys.readouterr().err
+    argv = ["libero", "--checkpoint", "x", "--episodes_per_task", "3"]
+    assert build_parser(argv).parse_args(argv).episodes_per_task == 3

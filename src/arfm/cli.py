@@ -129,7 +129,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"arfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (help_text, add_arguments, run) in _SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        # one spelling per option: no prefix of an option stands for it
+        p = sub.add_parser(name, help=help_text, description=help_text, allow_abbrev=False)
         if name == chosen:
             # the words being parsed, for a help that depends on them (train: a preset's values)
             p.command_line = sys.argv[1:] if argv is None else list(argv)

@@ -22,9 +22,19 @@ def toy():
     del METHODS["toy"]
 
 
-def test_a_name_is_registered_once(toy):
+def test_a_name_is_registered_once_and_joins_the_defaults(toy):
+    from arfm.bench.config import BenchConfig
+    from arfm.train.cli import add_arguments
+
     with pytest.raises(ValueError, match="'toy' is registered already"):
         register(toy)
+    assert "toy" in BenchConfig("multitask", "ci", (0,), "o").methods  # every method
+    assert "toy" in BenchConfig("continual", "ci", (0,), "o").methods
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert "toy." in " ".join(parser.format_help().split())  # --method's help lists it
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""`arfm train --policy lerobot:...`: LeRobot policies in arfm's own loop, on tiny offline models."""
+"""`arfm train --policy.type lerobot:...`: LeRobot policies in arfm's own loop, on tiny offline models."""
 
 from __future__ import annotations
 

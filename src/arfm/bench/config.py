@@ -58,7 +58,7 @@ class BenchConfig:
         if self.jobs < 0:
             raise ValueError(f"--jobs must be >= 0 (0: one per core), got {self.jobs}")
         if not self.methods:
-            object.__setattr__(self, "methods", self.definition.default_methods)
+            object.__setattr__(self, "methods", self.definition.default_methods())
         check_methods(self.methods)
         self.definition.check_options(self)
 

@@ -47,7 +47,7 @@ from arfm.bench.report import (
     read_seeds,
 )
 from arfm.eval.metrics import negative_backward_transfer
-from arfm.objectives.registry import METHOD_NAMES
+from arfm.objectives.registry import method_names
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
@@ -531,9 +531,11 @@ class Continual(Protocol):
 
     name = "continual"
     noise = (NOISE,)
-    default_methods = tuple(m for m in METHOD_NAMES if m != "fm_oracle")
-    """Every method but the oracle filter, which is undefined where a stage's first k
-    demonstrations of a task hold no clean or pauses episode (k = 2, 5)."""
+
+    def default_methods(self) -> tuple[str, ...]:
+        """Every method but the oracle filter, which is undefined where a stage's first k
+        demonstrations of a task hold no clean or pauses episode (k = 2, 5)."""
+        return tuple(m for m in method_names() if m != "fm_oracle")
 
     def sequences(self, cfg: BenchConfig) -> tuple[str, ...]:
         """The stage sequences of the run (--sequences, else the preset's)."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from arfm.bench import protocols
-from arfm.objectives.registry import METHOD_NAMES
+from arfm.objectives.registry import method_names
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
@@ -69,8 +69,10 @@ class Protocol:
     """The --protocol name."""
     noise: tuple[float, ...]
     """Action-noise sigmas every unit is evaluated at."""
-    default_methods: tuple[str, ...] = METHOD_NAMES
-    """--methods when none are given."""
+
+    def default_methods(self) -> tuple[str, ...]:
+        """--methods when none are given: every method registered."""
+        return method_names()
 
     def suites(self, cfg: BenchConfig) -> tuple[str, ...]:
         """The suites of the run: --suite, else :meth:`preset_suites`."""

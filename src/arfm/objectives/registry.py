@@ -159,7 +159,12 @@ demo` trains unless told otherwise."""
 def register(spec: MethodSpec) -> None:
     """Add a method: ``arfm train --method``, the bench's and the demo's ``--methods`` and the
     lerobot-train plugin (``plugin=True``) accept it from then on (docs/design.md, "How to add a
-    method"). Its name must be new."""
+    method"). Its name must be new.
+
+    The registry is this process's: a process started afresh (the bench's and the demo's
+    trainings with --jobs 2 or more are spawned, lerobot-train is its own) knows the method only
+    if it imports the module that registers it, so register at the import of a module those
+    processes import too, or add the entry to METHODS here."""
     if spec.name in METHODS:
         raise ValueError(f"a method named {spec.name!r} is registered already")
     METHODS[spec.name] = spec

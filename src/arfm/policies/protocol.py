@@ -16,7 +16,7 @@ every other entry is a 0-dim diagnostic. All of them, ``aux_loss`` included, are
 ``train/<key>``.
 
 What the loop and the runner read of a policy is its ``config``, a :class:`PolicySpec`
-(pi0_mini's and ReinboT's :class:`arfm.policies.pi0_mini.Pi0MiniConfig`, the LeRobot adapters'
+(pi0_mini's and ReinboT's :class:`arfm.policies.settings.Pi0MiniConfig`, the LeRobot adapters'
 :class:`arfm.policies.lerobot.adapter.PolicyView`).
 
 A policy that trains on per-frame labels of ``arfm label`` (:mod:`arfm.data.labels`) names their

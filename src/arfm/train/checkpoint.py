@@ -90,7 +90,15 @@ def save_config(path: Path, config: TrainConfig) -> None:
 
 
 def load_config(path: Path) -> TrainConfig:
-    return cfg_io.from_dict(TrainConfig, json.loads(Path(path).read_text()))
+    """A saved run configuration; ValueError naming the file when it is not one (a field this
+    version does not have, a bad value)."""
+    try:
+        return cfg_io.from_dict(TrainConfig, json.loads(Path(path).read_text()))
+    except ValueError as err:
+        raise ValueError(
+            f"{path}: {err} (a configuration of another arfm version: see CHANGELOG.md for "
+            "renamed fields)"
+        ) from None
 
 
 @contextlib.contextmanager

@@ -84,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     helps = {name: doc for name, _, doc in cfg_io.iter_leaves(TrainConfig)}
     parsers = {name: cfg_io.leaf_parser(tp) for name, tp, _ in cfg_io.iter_leaves(TrainConfig)}
+    from arfm.objectives.registry import method_names
+
+    helps["objective.method"] += f" One of: {', '.join(method_names())}."
     for short_name, dotted in SHORTCUTS.items():
         parse, metavar = parsers[dotted]
         short.add_argument(
@@ -118,15 +121,15 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
     and LeRobot's optimiser and schedule preset for it (--lerobot.optimizer_preset), which the
     options then override.
     The preset's schedule is fitted to the run's length, the length it started with on --resume."""
-    if hasattr(args, "config_path"):
-        return replayed_config(args)
-    args = argparse.Namespace(**{**vars(args), "preset": preset_name(args)})
-    preset = get_preset(args.preset)
     repo_id = getattr(args, "dataset_repo_id", None)
     if repo_id and not hasattr(args, "data.dataset"):  # --dataset.root names the folder itself
         from arfm.hub import resolve_dataset
 
         args = argparse.Namespace(**vars(args), **{"data.dataset": str(resolve_dataset(repo_id))})
+    if hasattr(args, "config_path"):
+        return replayed_config(args)
+    args = argparse.Namespace(**{**vars(args), "preset": preset_name(args)})
+    preset = get_preset(args.preset)
     config = cfg_io.apply_arguments(preset, args)
     if config.lerobot.kind:  # LeRobot's lambda, whatever the preset (options override it)
         preset = for_lerobot(preset)
@@ -161,11 +164,7 @@ def replayed_config(args: argparse.Namespace) -> TrainConfig:
             f"--config_path {args.config_path}: no such file; give a run's {CONFIG_FILE} or the "
             "run folder holding it"
         )
-    try:
-        saved = load_config(path)
-    except ValueError as err:
-        raise ValueError(f"--config_path {path}: {err}") from None
-    return cfg_io.apply_arguments(saved, args)
+    return cfg_io.apply_arguments(load_config(path), args)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -175,7 +174,13 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = build_config(args)
-        how = "--preset" if hasattr(args, "preset") else f"the default for {config.policy_name}"
+        how = (
+            f"from --config_path {args.config_path}"
+            if hasattr(args, "config_path")
+            else "--preset"
+            if hasattr(args, "preset")
+            else f"the default for {config.policy_name}"
+        )
         print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
         trainer = Trainer(config, resume=args.resume, progress=args.progress)
         out = trainer.fit()

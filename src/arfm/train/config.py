@@ -203,7 +203,7 @@ class TrainConfig:
             )
         if self.lerobot.kind and not spec.lerobot:
             raise ValueError(
-                f"--method {spec.name} trains pi0_mini's {spec.policy} variant; with --policy "
+                f"--method {spec.name} trains pi0_mini's {spec.policy} variant; with --policy.type "
                 f"lerobot:* use {', '.join(method_names('lerobot'))}"
             )
 

@@ -38,7 +38,13 @@ class PluginOptions:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    cfg_io.add_arguments(parser, PluginOptions, PluginOptions(), positional=("src", "dst"))
+    cfg_io.add_arguments(
+        parser,
+        PluginOptions,
+        PluginOptions(),
+        positional=("src", "dst"),
+        extra_help={"method": f"One of: {', '.join(method_names('plugin'))}."},
+    )
 
 
 def run(args: argparse.Namespace) -> int:
