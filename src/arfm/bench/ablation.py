@@ -23,12 +23,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm.bench import protocols, stages
-from arfm.bench.protocol import Entry, Protocol, Unit, entries
+from arfm.bench.protocol import Entry, FirstSuiteProtocol, Unit, entries
 from arfm.bench.report import markdown_table, mean_diagnostic, paired_seeds, pool
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
-    from arfm.bench.presets import BenchPreset
 
 LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
 TARGETS = (0.6, 0.8, 0.9)
@@ -210,14 +209,11 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
     return path
 
 
-class Ablation(Protocol):
+class Ablation(FirstSuiteProtocol):
     """The arms of --methods on the preset's first suite."""
 
     name = "ablation"
     noise = NOISE
-
-    def preset_suites(self, preset: BenchPreset) -> tuple[str, ...]:
-        return preset.suites[:1]
 
     def units(self, cfg: BenchConfig) -> list[Entry]:
         # --methods keeps the arms of those methods (two processes can share the arms of one

@@ -110,7 +110,8 @@ class Protocol:
 
     def tables(self, cfg: BenchConfig, results: dict) -> str:
         """The tables.md text from the results (:func:`protocols.load_results`), writing the
-        plots it shows or that go beside it."""
+        plots it shows or that go beside it. Every protocol that keeps the default
+        :meth:`report` defines it (continual replaces the report instead)."""
         raise NotImplementedError(f"protocol {self.name} has no tables")
 
     # ------------------------------------------------------------------------- the work
@@ -137,3 +138,11 @@ class Protocol:
         return Report(
             self.tables(cfg, results), protocols.missing_results(cfg), protocols.pooled(results)
         )
+
+
+class FirstSuiteProtocol(Protocol):
+    """A protocol of one suite: --suite, else the preset's first (the ablation, the sampling
+    protocol)."""
+
+    def preset_suites(self, preset: BenchPreset) -> tuple[str, ...]:
+        return preset.suites[:1]

@@ -28,13 +28,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm.bench import protocols, stages
-from arfm.bench.protocol import Entry, Protocol, Unit, entries
+from arfm.bench.protocol import Entry, FirstSuiteProtocol, Unit, entries
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool
 from arfm.objectives.registry import get_method
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
-    from arfm.bench.presets import BenchPreset
 
 TEMPERATURES = (0.25, 0.5, 1.0)
 NOISE = (0.0, 0.2)
@@ -146,14 +145,11 @@ def plot_sampling(path: Path, results: dict) -> Path | None:
     return path
 
 
-class Sampling(Protocol):
+class Sampling(FirstSuiteProtocol):
     """The arms of --methods on the preset's first suite."""
 
     name = "sampling"
     noise = NOISE
-
-    def preset_suites(self, preset: BenchPreset) -> tuple[str, ...]:
-        return preset.suites[:1]
 
     def units(self, cfg: BenchConfig) -> list[Entry]:
         return entries(draws(), cfg.methods)  # --methods splits the arms, as in the ablation
