@@ -30,9 +30,7 @@ def test_an_arm_sets_only_its_own_solver_setting():
     by_name = {a.name: a for a in ablation.arms()}
 
     def solver(name):
-        return train_config(
-            ablation.arm_config(base, by_name[name]), "d", "arfm", "o"
-        ).objective.solver
+        return train_config(by_name[name].configure(base), "d", "arfm", "o").objective.solver
 
     assert (solver("arfm-lam0.005").lam, solver("arfm-lam0.005").iters) == (5e-3, 20)
     assert (solver("arfm-auto0.6").lam, solver("arfm-auto0.6").target_ess) == ("auto", 0.6)

@@ -155,7 +155,8 @@ def test_the_fewshot_plan_has_every_method_at_every_k_and_noise():
                 for s in ("0.1", "0.15", "0.2"):
                     assert f"eval long {m}-k{k} seed {seed} noise {s}" in items
     assert len(items) == 2 + len(cfg.methods) * 3 * 3 * 4
-    shot = fewshot.Shot("arfm-k20", "arfm", 20)
+    shot = {s.name: s for s in fewshot.shots(("arfm",), (10, 20))}["arfm-k20"]
+    assert shot.k == 20
     from arfm.bench.protocols import pipeline_config
     from arfm.bench.stages import train_config
 

@@ -95,7 +95,9 @@ def test_an_arm_sets_only_how_frames_are_drawn():
         "advantage", "episode", "auto",
     )  # fmt: skip
     assert own.batch_size == data.batch_size == ref.data.batch_size
-    assert by["arfm_adv"].setting == "advantage sampling, episode unit, T auto"
+    assert by["arfm_adv"].setting_text == "advantage sampling, episode unit, T auto"
+    assert by["fm-sample-episode-T0.5"].setting_text == "advantage sampling, episode unit, T = 0.5"
+    assert by["rwr"].setting_text == "uniform batches (reference)"
 
 
 def _result(successes):

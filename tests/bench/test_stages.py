@@ -20,6 +20,39 @@ def test_a_flat_schedule_is_kept_and_a_decaying_one_fitted_to_the_run():
     )
 
 
+def test_a_units_dotted_settings_are_applied_last_and_nothing_else_changes():
+    import dataclasses
+
+    import pytest
+
+    from arfm.bench.protocol import Unit
+
+    base = PipelineConfig(lam=10.0, steps=300)
+    plain = train_config(base, Path("d"), "arfm", Path("o"))
+    preset = get_preset(base.preset)
+    assert plain.data == dataclasses.replace(preset.data, dataset="d")  # no setting of its own
+    assert plain.run == dataclasses.replace(preset.run, steps=300, seed=0, out="o")
+    unit = Unit("arm", "arfm", (("objective.solver.lam", 0.5), ("data.episodes_per_task", 3)))
+    assert unit.setting("objective.solver.lam") == 0.5 and unit.setting("run.seed") is None
+    tuned = train_config(unit.configure(base), Path("d"), "arfm", Path("o"))
+    assert tuned.objective.solver.lam == 0.5  # over the pipeline's lambda
+    assert tuned.data.episodes_per_task == 3
+    assert (
+        dataclasses.replace(
+            tuned,
+            objective=plain.objective,
+            data=dataclasses.replace(tuned.data, episodes_per_task=None),
+        )
+        == plain
+    )  # and nothing else
+    typo = Unit("bad", "fm", (("data.episodes_per_taks", 3),)).configure(base)
+    with pytest.raises(ValueError, match=r"train setting 'data\.episodes_per_taks': no such"):
+        train_config(typo, Path("d"), "fm", Path("o"))
+    invalid = Unit("bad", "fm", (("data.episodes_per_task", 0),)).configure(base)
+    with pytest.raises(ValueError, match="episodes_per_task must be >= 1"):
+        train_config(invalid, Path("d"), "fm", Path("o"))
+
+
 def test_lam_auto_reaches_the_training_config_from_demo_and_bench():
     from arfm.bench.config import BenchConfig
     from arfm.bench.demo import lam_text

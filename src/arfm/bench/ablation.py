@@ -18,7 +18,7 @@ and ESS/B over the last 10% of training, per arm), ``ablation_lambda.png`` and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -35,37 +35,43 @@ ITERS = (1, 5, 10, 20)
 NOISE = (0.0, 0.2)
 
 
+LAM, TARGET, ITERS_FIELD = (
+    "objective.solver.lam",
+    "objective.solver.target_ess",
+    "objective.solver.iters",
+)
+"""The TrainConfig fields the arms vary."""
+
+
 @dataclass(frozen=True)
 class Arm(Unit):
-    """One point of the ablation: a method and the solver settings it trains with."""
+    """One point of the ablation: a method and the solver settings it trains with (the bench's
+    lambda unless the arm sets one)."""
 
-    lam: float | str | None = None
-    target_ess: float | None = None
-    iters: int | None = None
     grid: str = ""
     """lambda, auto or iters (which plot the point belongs to); empty for the references."""
 
-    def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
-        return arm_config(base, self)
+    @property
+    def lam(self) -> float | str | None:
+        return self.setting(LAM)
+
+    @property
+    def target_ess(self) -> float | None:
+        return self.setting(TARGET)
+
+    @property
+    def iters(self) -> int | None:
+        return self.setting(ITERS_FIELD)
 
 
 def arms() -> list[Arm]:
     out = [Arm("fm", "fm"), Arm("rwr", "rwr")]
-    out += [Arm(f"arfm-lam{lam:g}", "arfm", lam=lam, grid="lambda") for lam in LAMBDAS]
-    out += [Arm(f"arfm-auto{t:g}", "arfm", lam="auto", target_ess=t, grid="auto") for t in TARGETS]
-    out += [Arm(f"arfm-M{m}", "arfm", iters=m, grid="iters") for m in ITERS]
+    out += [Arm(f"arfm-lam{lam:g}", "arfm", ((LAM, lam),), grid="lambda") for lam in LAMBDAS]
+    out += [
+        Arm(f"arfm-auto{t:g}", "arfm", ((LAM, "auto"), (TARGET, t)), grid="auto") for t in TARGETS
+    ]
+    out += [Arm(f"arfm-M{m}", "arfm", ((ITERS_FIELD, m),), grid="iters") for m in ITERS]
     return out
-
-
-def arm_config(base: stages.PipelineConfig, arm: Arm) -> stages.PipelineConfig:
-    """The pipeline settings of one arm (the base's lambda unless the arm sets one)."""
-    return replace(
-        base,
-        lam=base.lam if arm.lam is None else arm.lam,
-        target_ess=base.target_ess if arm.target_ess is None else arm.target_ess,
-        iters=base.iters if arm.iters is None else arm.iters,
-        noise=NOISE,
-    )
 
 
 def paired_difference(results: dict, arm: str, ref: str = "fm") -> tuple[float, list] | None:

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 def demo_arguments(parser: argparse.ArgumentParser) -> None:
     from arfm.bench.stages import PipelineConfig
 
-    cfg_io.add_arguments(parser, PipelineConfig, PipelineConfig(), skip={"init_from"})
+    cfg_io.add_arguments(parser, PipelineConfig, PipelineConfig(), skip={"train"})
 
 
 def demo_run(args: argparse.Namespace) -> int:

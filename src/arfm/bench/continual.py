@@ -177,7 +177,8 @@ def stage_config(spec: Spec, stage: Stage, seed: int, init_from: str) -> stages.
     dataset's first k (a merged stage holds exactly its k already), fine-tuned from init_from."""
     cfg = spec.base(stage.suites[0], seed)
     k = stage.parts[0][1] if len(stage.parts) == 1 else None
-    return replace(cfg, train_episodes_per_task=k, init_from=init_from, noise=(NOISE,))
+    train = (("data.episodes_per_task", k), ("run.init_from", init_from))
+    return replace(cfg, train=(*cfg.train, *train), noise=(NOISE,))
 
 
 def eval_config(spec: Spec, suite: str, seed: int) -> stages.PipelineConfig:

@@ -17,11 +17,11 @@ resumes per unit and ``--report_only`` rebuilds the tables from the JSONs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from arfm.bench import protocols, stages
+from arfm.bench import protocols
 from arfm.bench.protocol import Entry, Protocol, Unit, entries
 from arfm.bench.report import (
     Cell,
@@ -44,14 +44,13 @@ NOISE = (0.1, 0.15, 0.2)
 class Shot(Unit):
     """One few-shot unit: a method trained on the first k demonstrations of each task."""
 
-    k: int
-
-    def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
-        return replace(base, train_episodes_per_task=self.k, noise=NOISE)
+    @property
+    def k(self) -> int:
+        return self.setting("data.episodes_per_task")
 
 
 def shots(methods: tuple[str, ...], ks: tuple[int, ...]) -> list[Shot]:
-    return [Shot(f"{m}-k{k}", m, k) for m in methods for k in ks]
+    return [Shot(f"{m}-k{k}", m, (("data.episodes_per_task", k),)) for m in methods for k in ks]
 
 
 def cells(results: dict, methods, ks) -> dict[str, dict[str, Cell]]:

@@ -13,10 +13,9 @@ Each protocol is one module and one entry of :data:`arfm.bench.registry.PROTOCOL
 
 from __future__ import annotations
 
-import abc
 from collections.abc import Iterable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 from arfm.bench import protocols
 from arfm.objectives.registry import method_names
@@ -28,18 +27,26 @@ if TYPE_CHECKING:
 
 
 @dataclass(frozen=True)
-class Unit(abc.ABC):
-    """A run of a protocol with pipeline settings of its own (an ablation arm, a few-shot k, a
-    way of drawing frames), trained per suite and seed like a plain method."""
+class Unit:
+    """A run of a protocol that trains differently from its method's defaults (an ablation arm, a
+    few-shot k, a way of drawing frames), trained per suite and seed like a plain method: a name
+    and dotted :class:`arfm.train.config.TrainConfig` settings, applied over those of the
+    preset and the pipeline (:func:`arfm.bench.stages.train_config`)."""
 
     name: str
     """The run folder's name: what --arms and --dry_run show."""
     method: str
     """The objective it trains (arfm.objectives.registry)."""
+    train: tuple[tuple[str, Any], ...] = ()
+    """(dotted TrainConfig field, value) pairs, e.g. ("objective.solver.lam", 0.5)."""
 
-    @abc.abstractmethod
+    def setting(self, dotted: str) -> Any:
+        """The value the unit gives the TrainConfig field ``dotted`` (None where it sets none)."""
+        return dict(self.train).get(dotted)
+
     def configure(self, base: PipelineConfig) -> PipelineConfig:
         """The unit's stage settings, from those of its (suite, seed)."""
+        return replace(base, train=(*base.train, *self.train))
 
 
 Entry = tuple[str, str, "Unit | None"]

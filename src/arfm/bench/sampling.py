@@ -23,11 +23,11 @@ weights and the share of the frames the sampler draws from) and ``sampling.png``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from arfm.bench import protocols, stages
+from arfm.bench import protocols
 from arfm.bench.protocol import Entry, FirstSuiteProtocol, Unit, entries
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool
 from arfm.objectives.registry import get_method
@@ -41,37 +41,28 @@ NOISE = (0.0, 0.2)
 
 @dataclass(frozen=True)
 class Draw(Unit):
-    """One arm: a method and how its frames are drawn (None: uniformly, as the paper)."""
-
-    unit: str | None = None
-    temperature: float = 1.0
-
-    def configure(self, base: stages.PipelineConfig) -> stages.PipelineConfig:
-        if self.unit is None:
-            return replace(base, noise=NOISE)
-        return replace(
-            base,
-            sampling="advantage",
-            sampling_unit=self.unit,
-            sampling_temperature=self.temperature,
-            noise=NOISE,
-        )
+    """One arm: a method and how its frames are drawn (uniformly, as the paper, unless the arm or
+    the method's own settings say otherwise)."""
 
     @property
-    def setting(self) -> str:
+    def setting_text(self) -> str:
         own = dict(get_method(self.method).data)  # a sampler method's own settings
         if own:
             return (
                 f"advantage sampling, {own['sampling_unit']} unit, T {own['sampling_temperature']}"
             )
-        if self.unit is None:
+        if self.setting("data.sampling") != "advantage":
             return "uniform batches (reference)"
-        return f"advantage sampling, {self.unit} unit, T = {self.temperature:g}"
+        unit, temperature = (self.setting(f"data.sampling_{k}") for k in ("unit", "temperature"))
+        return f"advantage sampling, {unit} unit, T = {temperature:g}"
 
 
 def draws() -> list[Draw]:
     out = [Draw(m, m) for m in ("fm", "fm_oracle", "rwr", "arfm")]
-    out += [Draw(f"fm-sample-episode-T{t:g}", "fm", "episode", t) for t in TEMPERATURES]
+    for t in TEMPERATURES:
+        sampler = {"sampling": "advantage", "sampling_unit": "episode", "sampling_temperature": t}
+        train = tuple((f"data.{k}", v) for k, v in sampler.items())
+        out.append(Draw(f"fm-sample-episode-T{t:g}", "fm", train))
     out += [Draw(m, m) for m in ("fm_adv", "arfm_adv")]
     return out
 
@@ -98,7 +89,7 @@ def sampling_table(results: dict, summaries: dict) -> str:
         for key in ("train/ess_frac", "train/sampled_frac"):
             mean = mean_diagnostic(summaries, d.name, key)
             cells.append("–" if mean is None else f"{mean:.3g}")
-        rows.append([d.name, method_label(d.method), d.setting, *cells])
+        rows.append([d.name, method_label(d.method), d.setting_text, *cells])
     return (
         "## Where the quality signal enters: batch weights or the sampler\n\n"
         "SR in percent over all seeds' evaluation episodes with its 95% Wilson interval and ± the "

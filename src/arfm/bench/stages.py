@@ -19,7 +19,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from arfm.bench.presets import BENCH_LAM
 from arfm.bench.report import read_result
@@ -62,16 +62,8 @@ class PipelineConfig:
     """Evaluation: actions executed per predicted chunk before the policy is asked again (none: the policy's own, 10 for pi0_mini's state presets)."""
     eval_max_steps: int | None = None
     """Evaluation: the step limit of every episode (none: each task's own, three times its clean expert's mean length)."""
-    sampling: Literal["uniform", "advantage"] = "uniform"
-    """How training frames are drawn: uniform (the paper), or by advantage (arfm train --data.sampling)."""
-    sampling_unit: Literal["frame", "episode"] = "frame"
-    """Advantage sampling: by each frame's R* or by its episode's mean R*."""
-    sampling_temperature: float = 1.0
-    """Advantage sampling: temperature in units of the standardised advantage."""
-    train_episodes_per_task: int | None = None
-    """k: train on the first k episodes of each task of the dataset (few-shot; none = all)."""
-    init_from: str = ""
-    """Fine-tune from this run's weights instead of starting from scratch (continual stages)."""
+    train: tuple[tuple[str, Any], ...] = ()
+    """(dotted TrainConfig field, value) pairs applied last, over the preset's and these settings: what a bench unit trains differently (arfm.bench.protocol.Unit), e.g. ("data.sampling", "advantage") or ("run.init_from", run folder)."""
     seed: int = 0
     """Seed of collection, training and evaluation."""
     workers: int = 2
@@ -314,6 +306,9 @@ def label_settings(config: dict) -> dict:
 
 
 def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
+    """The TrainConfig of one run: the training preset, with the pipeline's dataset, method,
+    lambda, length, seed and folder, then the unit's dotted settings (``cfg.train``)."""
+    from arfm.config import replace_path
     from arfm.train.presets import get_preset
 
     base = get_preset(cfg.preset)
@@ -329,22 +324,21 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     optim = base.optim
     if optim.final_lr != optim.lr:
         optim = dataclasses.replace(optim, decay_steps=cfg.steps)
-    return dataclasses.replace(
+    config = dataclasses.replace(
         base,
-        data=dataclasses.replace(
-            base.data,
-            dataset=str(data),
-            episodes_per_task=cfg.train_episodes_per_task,
-            sampling=cfg.sampling,
-            sampling_unit=cfg.sampling_unit,
-            sampling_temperature=cfg.sampling_temperature,
-        ),
+        data=dataclasses.replace(base.data, dataset=str(data)),
         objective=objective,
         optim=optim,
-        run=dataclasses.replace(
-            base.run, steps=cfg.steps, seed=cfg.seed, out=str(out), init_from=cfg.init_from
-        ),
+        run=dataclasses.replace(base.run, steps=cfg.steps, seed=cfg.seed, out=str(out)),
     )
+    for dotted, value in cfg.train:
+        try:
+            config = replace_path(config, dotted, value)
+        except (AttributeError, TypeError) as err:
+            raise ValueError(
+                f"train setting {dotted!r}: no such TrainConfig field ({err})"
+            ) from None
+    return config
 
 
 def trained(run: Path, steps: int) -> bool:
