@@ -13,6 +13,11 @@ PYTHON312 ?= $(shell \
 		if "$$p" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then echo "$$p"; break; fi; \
 	done)
 
+# The installer of the environment: uv (fetched with pip into the environment; it installs the
+# locked set several times faster than pip), falling back to pip when uv cannot install it, e.g.
+# behind a package index that only pip is configured for. `make INSTALLER=pip test` uses pip.
+INSTALLER ?= uv
+
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
@@ -29,8 +34,14 @@ $(STAMP): pyproject.toml requirements.lock
 		echo "Creating $(VENV) with $(PYTHON312)"; \
 		"$(PYTHON312)" -m venv $(VENV); \
 	fi
-	$(BIN)/python -m pip install -qq --upgrade pip
-	$(BIN)/python -m pip install -qq -c requirements.lock -e ".[bench,dev]"
+	@if [ "$(INSTALLER)" = uv ] && $(BIN)/python -m pip install -qq "uv>=0.5" \
+		&& $(BIN)/uv pip install -q --python $(BIN)/python -c requirements.lock -e ".[bench,dev]"; then \
+		echo "Installed with uv"; \
+	else \
+		[ "$(INSTALLER)" = pip ] || echo "uv did not install the environment; installing with pip"; \
+		$(BIN)/python -m pip install -qq --upgrade pip && \
+		$(BIN)/python -m pip install -qq -c requirements.lock -e ".[bench,dev]"; \
+	fi
 	@touch $(STAMP)
 
 env: $(STAMP)
@@ -40,14 +51,15 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check src tests benchmarks tools
 
 # The suite in one process per core (pytest-xdist), at most 4, since every process builds the
-# session fixtures it needs (collected datasets, tiny models) for itself.
+# session fixtures it needs (collected datasets, tiny models) for itself; the tests on one
+# collected bench dataset share a process (tests/conftest.py), so that one builds it.
 test: lint
-	$(BIN)/python -m pytest -n auto --maxprocesses 4
+	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadgroup
 
 # The inner loop: the tests that need no simulator, no LeRobot model, no second process and are
 # not marked slow (the maths, configurations, data, labels, CLI); CI runs everything (make test).
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -n auto --maxprocesses 4 -q \
+	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadgroup -q \
 		-m "not slow and not sim and not lerobot and not distributed"
 
 demo: $(STAMP)

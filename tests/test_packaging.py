@@ -53,7 +53,10 @@ def test_dependencies_are_ranges_the_lock_satisfies_and_the_simulator_is_an_extr
     for r in deps + [r for v in extras.values() for r in v if r.name != "arfm"]:
         assert r.specifier.contains(lock[r.name.lower()]), (r, lock[r.name.lower()])
     makefile = (ROOT / "Makefile").read_text()
-    assert re.search(r'pip install .*-c requirements\.lock -e "\.\[bench,dev\]"', makefile)
+    installs = re.findall(
+        r'(uv pip|-m pip) install .*-c requirements\.lock -e "\.\[bench,dev\]"', makefile
+    )
+    assert sorted(installs) == ["-m pip", "uv pip"], installs  # uv, and pip when uv cannot
     assert '"{root}[bench,dev]"' in (ROOT / "tools" / "lock_requirements.py").read_text()
 
 

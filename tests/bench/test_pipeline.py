@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 
 import pytest
 
@@ -14,10 +15,14 @@ from arfm.objectives.registry import PAPER_METHODS
 pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
 
-def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path):
+def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path, _ci_tiny_data):
+    # The demo's collection and labelling are the bench's (stages.stage_collect, stage_label),
+    # which the session's `ci` dataset went through: the demo reuses a copy of it.
+    shutil.copytree(_ci_tiny_data, tmp_path / "demo" / "data")
     cfg = PipelineConfig(
         out=str(tmp_path / "demo"), suite="tiny", tasks=(), episodes_per_task=3, image_size=32,
         preset="tiny", steps=4, noise=(0.0, 0.2), eval_episodes_per_task=2, progress=False,
+        eval_max_steps=40,  # a 4-step policy fails: its episodes would run to the task's limit
         jobs=2,  # trainings and evaluations two at a time, in processes of their own
     )  # fmt: skip
     report = run_demo(cfg)
@@ -62,12 +67,13 @@ def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path):
     assert set(result["runs"][0]["eval/tasks"]) == {"reach-v3", "coffee-button-v3"}
 
 
-def test_bench_skips_finished_runs_and_dry_run_reports_them(tmp_path, capsys):
+def test_bench_skips_finished_runs_and_dry_run_reports_them(tmp_path, capsys, ci_bench_out):
     cfg = BenchConfig(
-        protocol="multitask", preset="ci", seeds=(0,), out=str(tmp_path / "b"), progress=False,
-        methods=PAPER_METHODS,  # the others train as these do (tests/train)
+        protocol="multitask", preset="ci", seeds=(0,), out=str(ci_bench_out("b")),
+        progress=False, methods=PAPER_METHODS,  # the others train as these do (tests/train)
     )  # fmt: skip
-    assert not any(item["done"] for item in plan(cfg))
+    done = [item["what"] for item in plan(cfg) if item["done"]]
+    assert done == ["collect tiny", "label tiny"]  # the session's dataset, nothing trained
     tables = run_bench(cfg)
     assert all(item["done"] for item in plan(cfg))
     assert "| arfm |" in tables.read_text() and "| reinbot |" in tables.read_text()
