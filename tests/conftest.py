@@ -24,11 +24,6 @@ def _seed_everything():
 
 @pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the groups
 def pytest_collection_modifyitems(config, items):
-    # The modules that hold slow tests first, each kept whole (its module fixtures are built
-    # once) and in its own order: pytest-xdist's workers then end together instead of one of
-    # them finishing a minute-long end-to-end test alone at the end.
-    slow = {item.module.__name__ for item in items if "slow" in item.keywords}
-    items.sort(key=lambda item: item.module.__name__ not in slow)
     # The tests on the `ci` bench's collected dataset (tests/bench/conftest.py) run in one
     # worker (make test: --dist loadgroup), which collects and labels it once for all of them.
     for item in items:

@@ -34,7 +34,7 @@ def _configs():
     from arfm.train.config import TrainConfig
 
     return {
-        "demo": [(PipelineConfig, {"init_from"})],
+        "demo": [(PipelineConfig, {"train"})],  # a bench unit's TrainConfig settings
         "train": [(TrainConfig, {"preset", "lerobot.kind"})],  # --preset, --policy.type by hand
         "label": [(LabelConfig, set())],
         "collect": [(CollectConfig, set())],
