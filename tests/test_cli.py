@@ -23,6 +23,7 @@ def test_console_script_is_installed_and_answers_help():
 
 def _configs():
     """Each command's configuration classes and the fields it does not offer as an option."""
+    from arfm.bench.cli import BenchAction
     from arfm.bench.config import BenchConfig
     from arfm.bench.stages import PipelineConfig
     from arfm.envs.collect import CollectConfig
@@ -30,16 +31,21 @@ def _configs():
     from arfm.eval.config import RunnerConfig
     from arfm.eval.libero_cli import LiberoOptions
     from arfm.policies.lerobot.cli import PluginOptions
+    from arfm.rewards.cli import LabelSource
     from arfm.rewards.config import LabelConfig
+    from arfm.train.cli import TrainCommand
     from arfm.train.config import TrainConfig
 
     return {
         "demo": [(PipelineConfig, {"train"})],  # a bench unit's TrainConfig settings
-        "train": [(TrainConfig, {"preset", "lerobot.kind"})],  # --preset, --policy.type by hand
-        "label": [(LabelConfig, set())],
+        "train": [
+            (TrainCommand, set()),
+            (TrainConfig, {"preset", "lerobot.kind"}),
+        ],  # --policy.type
+        "label": [(LabelSource, set()), (LabelConfig, set())],
         "collect": [(CollectConfig, set())],
         "eval": [(EvalOptions, set()), (RunnerConfig, {"noise_std"})],  # --noise: one per sigma
-        "bench": [(BenchConfig, set())],
+        "bench": [(BenchConfig, set()), (BenchAction, set())],
         "libero": [(LiberoOptions, set())],
         "lerobot-plugin": [(PluginOptions, {"src", "dst"})],  # positional: SRC DST
     }

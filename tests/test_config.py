@@ -93,19 +93,20 @@ def test_train_cli_shortcuts_and_dotted_options_override_the_preset():
     assert cfg.data.tasks == ("a", "b") and cfg.policy == PRESETS["tiny"].policy
     help_text = parser.format_help()
     common, full = help_text.split("all options")
-    assert "--lam FLOAT|{auto}, --objective.solver.lam FLOAT|{auto}" in common
+    assert "--objective.solver.lam FLOAT|{auto}, --lam FLOAT|{auto}" in common
     assert "--objective.solver.lam" not in full
     assert "--optim.lr" in help_text and "Peak learning rate" in help_text
 
 
-def test_invalid_values_are_refused_at_construction():
+def test_invalid_values_are_refused_at_construction(capsys):
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     for argv in (["--steps", "0"], ["--objective.solver.lam", "-1"], ["--batch_size", "0"]):
         with pytest.raises(ValueError):
             build_config(parser.parse_args(["--preset", "tiny", *argv]))
-    with pytest.raises(ValueError, match="unknown preset"):
-        build_config(parser.parse_args(["--preset", "huge"]))
+    with pytest.raises(SystemExit):  # an unknown preset: the parser names the presets
+        parser.parse_args(["--preset", "huge"])
+    assert "--preset: 'huge' is not one of tiny, demo, bench" in capsys.readouterr().err
 
 
 def test_flat_objective_fields_are_refused_by_name_in_a_file_and_on_the_command_line(capsys):

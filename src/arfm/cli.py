@@ -103,7 +103,9 @@ def missing_simulator(args: argparse.Namespace) -> list[str]:
 
     if args.command not in SIMULATOR_COMMANDS:
         return []
-    if args.command == "bench" and (args.dry_run or args.report_only):
+    if args.command == "bench" and (
+        getattr(args, "dry_run", False) or getattr(args, "report_only", False)
+    ):
         return []  # lists runs or tabulates finished ones: no episode is simulated
     return [name for name in SIMULATOR_PACKAGES if importlib.util.find_spec(name) is None]
 

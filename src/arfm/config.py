@@ -153,8 +153,10 @@ def add_arguments(
     aliases: dict[str, str] | None = None,
     no_default=(),
     positional=(),
+    only=None,
 ) -> None:
-    """Add ``--a.b.c`` options for every leaf field of ``cls`` (default: keep the config's).
+    """Add ``--a.b.c`` options for every leaf field of ``cls`` (default: keep the config's), or for
+    the fields named in ``only`` (a command may show some first, in a group of their own).
 
     The help text is the field's docstring (plus ``extra_help[name]``, e.g. the choices). A
     boolean option may be given without a value (``--overwrite`` is ``--overwrite true``).
@@ -168,7 +170,7 @@ def add_arguments(
     for flag, name in (aliases or {}).items():
         more.setdefault(name, []).append(flag)
     for name, tp, doc in iter_leaves(cls):
-        if name in skip:
+        if name in skip or (only is not None and name not in only):
             continue
         parse, metavar = leaf_parser(tp)
         help_text = " ".join(t for t in (doc, extra_help.get(name, "")) if t)

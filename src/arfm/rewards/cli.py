@@ -4,41 +4,44 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from arfm import config
 from arfm.rewards.config import LabelConfig
 
 
+@dataclass(frozen=True)
+class DatasetSource:
+    root: str = ""
+    """Root folder of the LeRobotDataset v3.0 (the one holding meta/info.json), as lerobot-train's --dataset.root; --dataset is a shorter spelling."""
+    repo_id: str = ""
+    """The dataset's hub id, as lerobot-train names it; without --dataset.root it is found offline in $HF_LEROBOT_HOME/ID or a hub cache (never downloaded)."""
+
+
+@dataclass(frozen=True)
+class LabelSource:
+    """Which dataset `arfm label` labels (how it labels: LabelConfig, the other options)."""
+
+    dataset: DatasetSource = field(default_factory=DatasetSource)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--dataset",
-        "--dataset.root",
-        dest="dataset",
-        type=Path,
-        default=None,
-        help="root folder of the LeRobotDataset v3.0 (the one holding meta/info.json); "
-        "--dataset.root is LeRobot's spelling",
-    )
-    parser.add_argument(
-        "--dataset.repo_id",
-        "--repo_id",
-        dest="repo_id",
-        default=None,
-        help="the dataset's hub id, as lerobot-train names it; without --dataset it is found "
-        "offline in $HF_LEROBOT_HOME/ID or a hub cache (never downloaded)",
-    )
+    config.add_arguments(
+        parser, LabelSource, LabelSource(),
+        aliases={"--dataset": "dataset.root", "--repo_id": "dataset.repo_id"},
+    )  # fmt: skip
     config.add_arguments(parser, LabelConfig, defaults=LabelConfig())
 
 
-def _dataset_root(args: argparse.Namespace) -> Path:
-    if args.dataset is not None:
-        return args.dataset
-    if args.repo_id is None:
+def _dataset_root(source: DatasetSource) -> Path:
+    if source.root:
+        return Path(source.root)
+    if not source.repo_id:
         raise ValueError("give --dataset.root DIR (or --dataset.repo_id ID of a local dataset)")
     from arfm.hub import resolve_dataset
 
-    return resolve_dataset(args.repo_id)
+    return resolve_dataset(source.repo_id)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,9 +58,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"arfm label: {warning}", file=sys.stderr, flush=True)
 
     try:
-        root = _dataset_root(args)
+        source = config.build(LabelSource, args).dataset
+        root = _dataset_root(source)
         cfg = config.apply_arguments(LabelConfig(), args)
-        result = label_dataset(root, cfg, repo_id=args.repo_id, on_inputs=show_inputs)
+        result = label_dataset(root, cfg, repo_id=source.repo_id or None, on_inputs=show_inputs)
     except (DatasetError, FileNotFoundError, ValueError, OutputBusyError) as err:
         print(f"arfm label: error: {err}", file=sys.stderr)
         return 2

@@ -5,34 +5,66 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.train.config import TrainConfig
 from arfm.train.presets import DEFAULT_PRESETS, PRESETS, default_preset, for_lerobot, get_preset
 
-#: Short options for the fields set most often: --steps is --run.steps, and so on.
+#: Short options for the fields set most often: --steps is --run.steps, and so on; and LeRobot's
+#: spellings (lerobot-train --dataset.root DIR, --policy.path DIR).
 SHORTCUTS = {
-    "dataset": "data.dataset",
-    "method": "objective.method",
-    "steps": "run.steps",
-    "seed": "run.seed",
-    "out": "run.out",
-    "batch_size": "data.batch_size",
-    "tasks": "data.tasks",
-    "episodes_per_task": "data.episodes_per_task",
-    "lam": "objective.solver.lam",
-    "policy.path": "lerobot.path",
+    "--dataset": "data.dataset",
+    "--dataset.root": "data.dataset",
+    "--method": "objective.method",
+    "--steps": "run.steps",
+    "--seed": "run.seed",
+    "--out": "run.out",
+    "--batch_size": "data.batch_size",
+    "--tasks": "data.tasks",
+    "--episodes_per_task": "data.episodes_per_task",
+    "--lam": "objective.solver.lam",
+    "--policy.path": "lerobot.path",
 }
-#: Further spellings of a shortcut: LeRobot's (lerobot-train --dataset.root DIR).
-SPELLINGS = {"dataset": ("--dataset.root",)}
 POLICIES = ("pi0_mini", "lerobot:pi0", "lerobot:pi05", "lerobot:smolvla")
+
+
+@dataclass(frozen=True)
+class PolicyChoice:
+    type: Literal[POLICIES] = "pi0_mini"
+    """The policy to train, as lerobot-train's --policy.type: pi0_mini (built in; --method reinbot: its ReinboT variant; its options are --policy.*) or a LeRobot policy (with --policy.path DIR or a cached hub id for a pretrained one, or --lerobot.tiny true for a tiny offline one)."""
+
+
+@dataclass(frozen=True)
+class DatasetHub:
+    repo_id: str = ""
+    """A LeRobot dataset by its hub id, as lerobot-train names it, found offline in $HF_LEROBOT_HOME/ID or a hub cache (never downloaded; fetch it first with `hf download ID --repo-type dataset --local-dir $HF_LEROBOT_HOME/ID`); --dataset.root DIR, when given too, is its folder."""
+
+
+@dataclass(frozen=True)
+class TrainCommand:
+    """How `arfm train` runs; the run itself is a TrainConfig (the other options)."""
+
+    preset: Literal[tuple(PRESETS)] | None = None
+    """Run preset: the values of every option below, which the options given override."""
+    config_path: str = ""
+    """Replay a saved run: its train_config.json (or the run folder holding it) instead of a preset, with the options given here applied on top (e.g. --out, --run.seed)."""
+    resume: bool = False
+    """Continue the run in --out exactly."""
+    progress: bool = True
+    """Show a progress bar."""
+    policy: PolicyChoice = field(default_factory=PolicyChoice)
+    dataset: DatasetHub = field(default_factory=DatasetHub)
+
+
+COMMAND_OPTIONS = ("preset", "config_path", "resume", "progress")
+COMMON_OPTIONS = ("policy.type", "dataset.repo_id")
 
 
 def policy_kind(value: str) -> str:
     """--policy.type NAME -> lerobot.kind ("" for the built-in pi0_mini)."""
-    if value not in POLICIES:
-        raise argparse.ArgumentTypeError(f"--policy.type must be one of {', '.join(POLICIES)}")
     return value.removeprefix("lerobot:").replace("pi0_mini", "")
 
 
@@ -49,58 +81,26 @@ def shown_preset(words: list[str]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from arfm.objectives.registry import method_names
+
     parser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     by_policy = (
         f"{DEFAULT_PRESETS['lerobot']} for a LeRobot policy, {DEFAULT_PRESETS['pi0_mini']} else"
     )
     shown = shown_preset(getattr(parser, "command_line", []))
     values = get_preset(shown)
-    parser.add_argument(  # no default here: it depends on --policy.type (preset_name)
-        "--preset", default=argparse.SUPPRESS,
-        help=f"run preset: {', '.join(PRESETS)} (default: {by_policy})",
-    )  # fmt: skip
-    parser.add_argument(
-        "--config_path", default=argparse.SUPPRESS, metavar="FILE",
-        help="replay a saved run: its train_config.json (or the run folder holding it) instead "
-        "of a preset, with the options given here applied on top (e.g. --out, --run.seed)",
-    )  # fmt: skip
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
-    parse_bool, _ = cfg_io.leaf_parser(bool)
-    parser.add_argument(
-        "--progress", type=parse_bool, nargs="?", const=True, default=True, metavar="BOOL",
-        help="show a progress bar",
+    cfg_io.add_arguments(  # the preset's default depends on --policy.type (preset_name)
+        parser, TrainCommand, TrainCommand(), only=COMMAND_OPTIONS, no_default=("preset",),
+        extra_help={"preset": f"(default: {by_policy})"},
     )  # fmt: skip
     short = parser.add_argument_group(
         f"common options (shortcuts of the dotted ones below; defaults: preset {shown}'s values, "
         "--preset NAME --help shows another's)"
     )
-    short.add_argument(
-        "--policy.type", dest="lerobot.kind", type=policy_kind,
-        default=argparse.SUPPRESS, metavar="|".join(POLICIES),
-        help="the policy to train, as lerobot-train's --policy.type: pi0_mini (built in; "
-        "--method reinbot: its ReinboT variant; its options are --policy.*) or a LeRobot policy "
-        "(with --policy.path DIR or a cached hub id for a pretrained one, or --lerobot.tiny true "
-        "for a tiny offline one); default pi0_mini",
-    )  # fmt: skip
-    helps = {name: doc for name, _, doc in cfg_io.iter_leaves(TrainConfig)}
-    parsers = {name: cfg_io.leaf_parser(tp) for name, tp, _ in cfg_io.iter_leaves(TrainConfig)}
-    from arfm.objectives.registry import method_names
-
-    helps["objective.method"] += f" One of: {', '.join(method_names())}."
-    for short_name, dotted in SHORTCUTS.items():
-        parse, metavar = parsers[dotted]
-        short.add_argument(
-            f"--{short_name}", *SPELLINGS.get(short_name, ()), f"--{dotted}", dest=dotted,
-            type=parse, metavar=metavar, default=argparse.SUPPRESS,
-            help=f"{helps[dotted]} (default: {cfg_io.shown(cfg_io.get_path(values, dotted))})"
-            .replace("%", "%%"),
-        )  # fmt: skip
-    short.add_argument(
-        "--dataset.repo_id", dest="dataset_repo_id", default=argparse.SUPPRESS, metavar="ID",
-        help="a LeRobot dataset by its hub id, as lerobot-train names it, found offline in "
-        "$HF_LEROBOT_HOME/ID or a hub cache (never downloaded; fetch it first with `hf download "
-        "ID --repo-type dataset --local-dir $HF_LEROBOT_HOME/ID`); --dataset.root DIR, when "
-        "given too, is its folder",
+    cfg_io.add_arguments(short, TrainCommand, TrainCommand(), only=COMMON_OPTIONS)
+    cfg_io.add_arguments(
+        short, TrainConfig, values, only=set(SHORTCUTS.values()), aliases=SHORTCUTS,
+        extra_help={"objective.method": f"One of: {', '.join(method_names())}."},
     )  # fmt: skip
     full = parser.add_argument_group(
         f"all options of the run (defaults: preset {shown}'s values, before a LeRobot policy's "
@@ -121,11 +121,15 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
     and LeRobot's optimiser and schedule preset for it (--lerobot.optimizer_preset), which the
     options then override.
     The preset's schedule is fitted to the run's length, the length it started with on --resume."""
-    repo_id = getattr(args, "dataset_repo_id", None)
-    if repo_id and not hasattr(args, "data.dataset"):  # --dataset.root names the folder itself
+    given = vars(args)
+    if "policy.type" in given:
+        given = {**given, "lerobot.kind": policy_kind(given["policy.type"])}
+    repo_id = given.get("dataset.repo_id")
+    if repo_id and "data.dataset" not in given:  # --dataset.root names the folder itself
         from arfm.hub import resolve_dataset
 
-        args = argparse.Namespace(**vars(args), **{"data.dataset": str(resolve_dataset(repo_id))})
+        given = {**given, "data.dataset": str(resolve_dataset(repo_id))}
+    args = argparse.Namespace(**given)
     if hasattr(args, "config_path"):
         return replayed_config(args)
     args = argparse.Namespace(**{**vars(args), "preset": preset_name(args)})
@@ -173,16 +177,17 @@ def run(args: argparse.Namespace) -> int:
     from arfm.train.loop import Trainer, TrainingError
 
     try:
+        command = cfg_io.build(TrainCommand, args)
         config = build_config(args)
         how = (
-            f"from --config_path {args.config_path}"
-            if hasattr(args, "config_path")
+            f"from --config_path {command.config_path}"
+            if command.config_path
             else "--preset"
-            if hasattr(args, "preset")
+            if command.preset
             else f"the default for {config.policy_name}"
         )
         print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
-        trainer = Trainer(config, resume=args.resume, progress=args.progress)
+        trainer = Trainer(config, resume=command.resume, progress=command.progress)
         out = trainer.fit()
     except (
         TrainingError,
