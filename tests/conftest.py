@@ -22,6 +22,11 @@ def _seed_everything():
     yield
 
 
+def pytest_configure(config):
+    # pytest-xdist's marker, for a run without it (pytest -p no:xdist) under --strict-markers
+    config.addinivalue_line("markers", "xdist_group(name): run in the worker of this group")
+
+
 @pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the groups
 def pytest_collection_modifyitems(config, items):
     # The tests on the `ci` bench's collected dataset (tests/bench/conftest.py) run in one
