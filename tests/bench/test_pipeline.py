@@ -44,7 +44,7 @@ def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path, _ci_t
     # `arfm eval` needs only the checkpoint: suite and tasks come from its training data.
     from arfm.cli import main
 
-    out = tmp_path / "eval.json"
+    out = tmp_path / "evaluated"
     run = tmp_path / "demo" / "runs" / "arfm"
     assert (
         main(
@@ -62,7 +62,7 @@ def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path, _ci_t
         )
         == 0
     )
-    result = json.loads(out.read_text())
+    result = json.loads((out / "eval.json").read_text())
     assert result["suite"] == "tiny"
     assert set(result["runs"][0]["eval/tasks"]) == {"reach-v3", "coffee-button-v3"}
 

@@ -11,16 +11,17 @@ pytestmark = pytest.mark.sim
 
 
 def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
-    out = tmp_path / "results" / "expert.json"
+    folder = tmp_path / "results" / "expert"
     args = ["eval", "--suite", "tiny", "--reference", "expert", "--noise", "0,0.2"]
-    assert main([*args, "--episodes_per_task", "3", "--n_envs", "3", "--out", str(out)]) == 0
+    assert main([*args, "--episodes_per_task", "3", "--n_envs", "3", "--out", str(folder)]) == 0
+    out = folder / "eval.json"
     results = json.loads(out.read_text())
     assert results["suite"] == "tiny" and results["policy"] == "expert"
     assert [r["eval/noise_std"] for r in results["runs"]] == [0.0, 0.2]
     for run in results["runs"]:
         assert run["eval/n_episodes"] == 6 and run["eval/sr"] >= 0.8
         assert set(run["eval/tasks"]) == {"reach-v3", "coffee-button-v3"}
-    assert [p.name for p in out.parent.iterdir()] == ["expert.json"]  # no temporary left
+    assert [p.name for p in folder.iterdir()] == ["eval.json"]  # no temporary, no videos folder
     assert "noise 0.2: SR" in capsys.readouterr().out
 
 
@@ -39,9 +40,24 @@ def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
     ],
 )
 def test_eval_bad_arguments_name_the_problem(tmp_path, capsys, args, message):
-    out = tmp_path / "r.json"
+    out = tmp_path / "r"
     assert main(["eval", *args, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_eval_videos_go_into_the_out_folder_by_default(tmp_path):
+    args = ["eval", "--suite", "tiny", "--reference", "expert", "--episodes_per_task", "1"]
+    args += ["--max_steps", "5", "--video_episodes", "1", "--video_size", "32"]
+    assert main([*args, "--out", str(tmp_path / "r")]) == 0
+    assert len(list((tmp_path / "r" / "videos").glob("*.mp4"))) == 2  # one per task
+
+
+def test_eval_out_is_a_folder_and_a_json_path_is_refused_with_the_fix(tmp_path, capsys):
+    args = ["eval", "--suite", "tiny", "--reference", "expert", "--out", str(tmp_path / "r.json")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "--out is the output folder; the results are written to OUT/eval.json" in err
+    assert f"--out {tmp_path / 'r'}" in err and not (tmp_path / "r.json").exists()
 
 
 def test_eval_refuses_an_unwritable_output_before_evaluating(tmp_path, capsys, monkeypatch):
@@ -53,9 +69,9 @@ def test_eval_refuses_an_unwritable_output_before_evaluating(tmp_path, capsys, m
     monkeypatch.setattr(runner.Runner, "run", never)
     blocker = tmp_path / "file"
     blocker.write_text("")
-    args = ["eval", "--suite", "tiny", "--reference", "expert", "--out", str(blocker / "r.json")]
+    args = ["eval", "--suite", "tiny", "--reference", "expert", "--out", str(blocker / "r")]
     assert main(args) == 2
-    assert "cannot write r.json into" in capsys.readouterr().err
+    assert "cannot write eval.json into" in capsys.readouterr().err
 
 
 def test_eval_options_are_the_runner_config_fields(tmp_path):
@@ -68,10 +84,10 @@ def test_eval_options_are_the_runner_config_fields(tmp_path):
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(
-        ["--out", "r.json", "--suite", "tiny", "--reference", "expert", "--video_episodes", "2",
+        ["--out", "r", "--suite", "tiny", "--reference", "expert", "--video_episodes", "2",
          "--video_dir", "v", "--video_size", "128", "--noise", "0,0.1"]
     )  # fmt: skip
-    assert cfg_io.build(EvalOptions, args) == EvalOptions("r.json", "expert", noise=(0.0, 0.1))
+    assert cfg_io.build(EvalOptions, args) == EvalOptions("r", "expert", noise=(0.0, 0.1))
     runner = cfg_io.build(RunnerConfig, args, {"noise_std": 0.0})
     assert (runner.video_episodes, runner.video_dir, runner.video_size) == (2, "v", 128)
     with pytest.raises(SystemExit):  # --out is required
@@ -103,10 +119,10 @@ def test_a_trained_policy_checkpoint_runs_in_the_runner(tmp_path, method):
     policy.save_pretrained(ckpt)
     save_config(ckpt / "train_config.json", train_config)
     assert type(load_checkpoint(ckpt).policy.policy) is type(policy)  # pi0_mini or reinbot
-    out = tmp_path / "r.json"
+    out = tmp_path / "r"
     args = ["eval", "--suite", "tiny", "--checkpoint", str(ckpt), "--episodes_per_task", "2"]
     assert main([*args, "--max_steps", "7", "--n_envs", "4", "--out", str(out)]) == 0
-    (run,) = json.loads(out.read_text())["runs"]
+    (run,) = json.loads((out / "eval.json").read_text())["runs"]
     # 7 steps in chunks of n_action_steps = 3 (the policy's own setting): calls at 0, 3, 6.
     assert run["eval/n_episodes"] == 4 and run["eval/policy_calls"] == 3
     assert run["eval/env_steps"] == 4 * 7

@@ -164,10 +164,10 @@ def test_collect_label_train_evaluate_a_lerobot_policy_on_meta_world(tmp_path):
     out = tmp_path / "run"
     assert train(data, out, "pi0", 2) == 0
     assert len(log_rows(out)) == 2
-    result = tmp_path / "r.json"
+    result = tmp_path / "evaluated"
     args = ["eval", "--checkpoint", str(out), "--episodes_per_task", "2", "--max_steps", "10"]
     assert main([*args, "--n_envs", "4", "--noise", "0,0.2", "--out", str(result)]) == 0
-    runs = json.loads(result.read_text())["runs"]
+    runs = json.loads((result / "eval.json").read_text())["runs"]
     assert [r["eval/noise_std"] for r in runs] == [0.0, 0.2]
     # The tiny pi0 executes its whole chunk of 8 before asking again: calls at steps 0 and 8.
     for run in runs:

@@ -1,11 +1,13 @@
 """``arfm eval``: success rates of a policy on a suite at one or more action-noise levels.
 
     arfm eval --suite SUITE (--reference expert|random | --checkpoint CKPT) --noise 0,0.1,0.2
-              --episodes_per_task 50 --out results.json [--n_envs 10] [--workers 1]
-              [--n_action_steps N] [--video_episodes K --video_dir DIR]
+              --episodes_per_task 50 --out DIR [--n_envs 10] [--workers 1]
+              [--n_action_steps N] [--video_episodes K]
 
-The results file holds one runner result per noise level (see :mod:`arfm.eval.runner`) and is
-written atomically (a temporary file renamed into place).
+``--out`` is a folder, as everywhere in arfm (and lerobot-eval's --output_dir): the results go
+to ``OUT/eval.json``, one runner result per noise level (see :mod:`arfm.eval.runner`), written
+atomically (a temporary file renamed into place) after every level; videos to ``OUT/videos``
+unless --video_dir says otherwise.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from arfm.eval.config import RunnerConfig
 from arfm.io import atomic_write_json
 
 POLICIES = ("expert", "random")
+RESULTS_FILE = "eval.json"
+"""The results file in --out."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +35,7 @@ class EvalOptions:
     """What ``arfm eval`` evaluates and where it writes (the runner's settings are RunnerConfig's)."""
 
     out: str = ""
-    """Results JSON to write."""
+    """Output folder: the results in OUT/eval.json, videos (--video_episodes) in OUT/videos unless --video_dir is given."""
     reference: Literal[POLICIES] | None = None
     """A reference policy to evaluate: the scripted expert, or random (or give --checkpoint)."""
     checkpoint: str | None = None
@@ -55,8 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "suite": f"One of: {', '.join(SUITES)}. Needed with --reference; default with "
             "--checkpoint: the suite (and tasks) the policy was trained on.",
             "image_size": "Default with --checkpoint: the policy's.",
+            "video_dir": "Default: OUT/videos.",
         },
-        no_default=("suite",),
+        no_default=("suite", "video_dir"),
     )
 
 
@@ -101,19 +106,24 @@ def run(args: argparse.Namespace) -> int:
         opts = cfg_io.build(EvalOptions, args)
         if not opts.noise:
             raise ValueError("--noise needs at least one sigma, e.g. --noise 0,0.1")
-        out = Path(opts.out)
+        folder = Path(opts.out)
+        if folder.suffix == ".json" or folder.is_file():
+            raise ValueError(
+                f"--out {folder}: --out is the output folder; the results are written to "
+                f"OUT/{RESULTS_FILE} (give e.g. --out {folder.with_suffix('')})"
+            )
+        out = folder / RESULTS_FILE
         configure_threads(opts.threads)
-        if out.is_dir():
-            raise ValueError(f"--out {out} is a directory; give the path of a JSON file")
         policy, name, policy_image_size = build_policy(opts, args)
         image_size = RunnerConfig().image_size if policy_image_size is None else policy_image_size
         config = cfg_io.build(
-            RunnerConfig, args, {"noise_std": opts.noise[0], "image_size": image_size}
-        )
+            RunnerConfig, args,
+            {"noise_std": opts.noise[0], "image_size": image_size, "video_dir": str(folder / "videos")},
+        )  # fmt: skip
         for sigma in opts.noise:
             replace(config, noise_std=sigma)  # validate every sigma before the first run
-        check_writable(out.parent, out.name)
-        if config.video_dir:
+        check_writable(folder, out.name)
+        if config.video_episodes:
             check_writable(config.video_dir, "videos")
         lock = OutputLock(out, "arfm eval", file=True).acquire()
     except (ValueError, FileNotFoundError, OutputBusyError) as err:
