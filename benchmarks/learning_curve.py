@@ -184,6 +184,10 @@ def collect(args) -> dict:
             srs = np.array(cell.seed_srs)
             table.setdefault(method, {})[steps] = {
                 "per_seed": dict(zip(found, cell.seed_srs, strict=True)),
+                "counts": {  # seed -> (successes, episodes), for the paired differences
+                    seed: [round(r["eval/sr"] * r["eval/n_episodes"]), r["eval/n_episodes"]]
+                    for seed, r in found.items()
+                },
                 "n_episodes": cell.n,
                 "sr": cell.sr,
                 "sr_ci95": list(cell.ci),
@@ -193,6 +197,40 @@ def collect(args) -> dict:
                 "seed_max": float(srs.max()),
             }
     return table
+
+
+def differences(table: dict, lengths: list[int], ref: str = "fm") -> list[str]:
+    """Markdown lines: each method's SR minus ``ref``'s at every length where both have the same
+    training seeds, with the 95% paired seed bootstrap (arfm.eval.metrics), in points."""
+    from arfm.bench.report import method_label
+    from arfm.eval.metrics import seed_bootstrap_difference
+
+    if ref not in table:
+        return []
+    rows = []
+    for method, by in table.items():
+        if method == ref:
+            continue
+        cells = []
+        for s in lengths:
+            mine, theirs = by.get(s, {}).get("counts", {}), table[ref].get(s, {}).get("counts", {})
+            if not mine or set(mine) != set(theirs):
+                cells.append("–")
+                continue
+            seeds = sorted(mine)
+            d, lo, hi = seed_bootstrap_difference(
+                [tuple(mine[k]) for k in seeds], [tuple(theirs[k]) for k in seeds]
+            )
+            cells.append(f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]")
+        rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
+    return [
+        f"\nSR minus {ref}'s (points) at each length, training seed k against {ref}'s seed k, "
+        "with the 95% interval of the paired two-level bootstrap over training seeds and episodes "
+        "(arfm.eval.metrics.seed_bootstrap_difference); – where the seeds differ\n",
+        "| method | " + " | ".join(f"{s} steps" for s in lengths) + " |",
+        "|---" * (len(lengths) + 1) + "|",
+        *rows,
+    ]
 
 
 def write_report(args, table: dict) -> None:
@@ -231,6 +269,7 @@ def write_report(args, table: dict) -> None:
                 f"{std} ({seeds})"
             )
         lines.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
+    lines += differences(table, lengths)
     (res / "curve.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 4))
     for i, (method, by) in enumerate(table.items()):
