@@ -14,6 +14,12 @@ average RWR's fixed alpha = 1 (results/bench/lambda_calibration.json, docs/bench
 paper's 5e-4 would pin alpha* at alpha_min there."""
 DEMO_PRESET_LAM = 1.0
 """ARFM's lambda for the bench presets that train with the `demo` training preset."""
+BENCH_STEPS = 4000
+"""The bench setting's training length (`bench` training preset): the shortest length of the
+learning curve at which every reinforced method has turned its advantages into success
+(docs/benchmark.md, "The bench setting")."""
+BENCH_N_ACTION_STEPS = 5
+"""The bench setting's chunk execution: actions executed per predicted chunk at evaluation."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -48,6 +54,15 @@ class BenchPreset:
     """Demonstrations per task of the few-shot protocol."""
     continual: tuple[str, ...] = ("L30>L15+G15", "L20>L10+G10", "L10>L5+G5>L2+G2+O2")
     """Stage sequences of the continual protocol (the paper's three)."""
+    not_the_setting: str = ""
+    """Why the preset trains or evaluates otherwise than the bench setting (BENCH_STEPS steps of
+    the `bench` training preset, BENCH_N_ACTION_STEPS actions per chunk); empty: it uses it."""
+
+    @property
+    def uses_the_setting(self) -> bool:
+        return (self.train_preset, self.steps, self.n_action_steps) == (
+            "bench", BENCH_STEPS, BENCH_N_ACTION_STEPS,
+        )  # fmt: skip
 
 
 BENCH_PRESETS: dict[str, BenchPreset] = {
@@ -65,6 +80,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         fewshot_k=(1, 2),
         continual=("G2>G1+O1",),
         suite_tasks={"goal": ("door-unlock-v3",), "object": ("coffee-push-v3",)},
+        not_the_setting="tests: seconds, not success",
     ),
     # The demo's four goal tasks at the demo's scale, for several seeds.
     "state-goal4": BenchPreset(
@@ -76,11 +92,25 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=20,
         tasks=("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3"),
+        not_the_setting="the demo's scale for several seeds (results/demo's literal-reward runs)",
     ),
-    # The comparison of methods: the full goal and object suites, 35 demonstrations per task (5 per
-    # corruption profile), the bench training preset at the length its learning curve chose, 20
-    # evaluation episodes per task and seed; lambda = 10 from training diagnostics only (the
-    # reasons and figures: docs/benchmark.md, "Bench presets").
+    # The comparison of methods at the bench setting: the full goal and object suites, 35
+    # demonstrations per task (5 per corruption profile), the bench training preset for
+    # BENCH_STEPS, BENCH_N_ACTION_STEPS actions per chunk, 20 evaluation episodes per task and
+    # seed; lambda = 10 from training diagnostics only (docs/benchmark.md, "The bench setting").
+    "state-go4k": BenchPreset(
+        suites=("goal", "object"),
+        episodes_per_task=35,
+        image_size=32,
+        train_preset="bench",
+        steps=BENCH_STEPS,
+        lam=BENCH_LAM,
+        eval_episodes_per_task=20,
+        n_action_steps=BENCH_N_ACTION_STEPS,
+    ),
+    # state-go4k's data and evaluation at 8000 steps and 10 actions per chunk: the setting of the
+    # comparison in results/bench and results/bench-e, chosen before the weighted methods' and
+    # the sampler's learning curves were measured.
     "state-go": BenchPreset(
         suites=("goal", "object"),
         episodes_per_task=35,
@@ -89,6 +119,8 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         steps=8000,
         lam=BENCH_LAM,
         eval_episodes_per_task=20,
+        not_the_setting="results/bench and results/bench-e were run with it (8000 steps, 10 "
+        "actions per chunk), before the bench setting was measured",
     ),
     # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
     # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, 5
@@ -103,6 +135,9 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         lam=BENCH_LAM,
         eval_episodes_per_task=5,
         n_action_steps=5,
+        not_the_setting="2000 steps, chosen for cost: measured too short for the batch weights to "
+        "pay (rwr and arfm level with fm there); the committed few-shot, continual and ablation "
+        "results were run with it",
     ),
     # One whole suite, state mode: about an hour on 2 CPU cores.
     "state-goal": BenchPreset(
@@ -113,6 +148,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         steps=1000,
         lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=20,
+        not_the_setting="the demo training preset at 1000 steps: about an hour on 2 CPU cores",
     ),
     # The three disjoint suites, state mode: a few hours on 2 CPU cores.
     "state": BenchPreset(
@@ -123,5 +159,6 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         steps=2000,
         lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=30,
+        not_the_setting="the demo training preset at 2000 steps: a few hours on 2 CPU cores",
     ),
 }
