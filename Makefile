@@ -35,7 +35,7 @@ $(STAMP): pyproject.toml requirements.lock
 		"$(PYTHON312)" -m venv $(VENV); \
 	fi
 	@if [ "$(INSTALLER)" = uv ] && $(BIN)/python -m pip install -qq "uv>=0.5" \
-		&& $(BIN)/uv pip install -q --python $(BIN)/python -c requirements.lock -e ".[bench,dev]"; then \
+		&& $(BIN)/uv pip install -q --compile-bytecode --python $(BIN)/python -c requirements.lock -e ".[bench,dev]"; then \
 		echo "Installed with uv"; \
 	else \
 		[ "$(INSTALLER)" = pip ] || echo "uv did not install the environment; installing with pip"; \
