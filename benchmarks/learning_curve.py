@@ -185,8 +185,8 @@ def collect(args) -> dict:
             table.setdefault(method, {})[steps] = {
                 "per_seed": dict(zip(found, cell.seed_srs, strict=True)),
                 "counts": {  # seed -> (successes, episodes), for the paired differences
-                    seed: [round(r["eval/sr"] * r["eval/n_episodes"]), r["eval/n_episodes"]]
-                    for seed, r in found.items()
+                    seed: [c.successes, c.n]
+                    for seed, c in ((k, pool([r])) for k, r in found.items())
                 },
                 "n_episodes": cell.n,
                 "sr": cell.sr,

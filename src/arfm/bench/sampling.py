@@ -60,9 +60,12 @@ class Draw(Unit):
 def draws() -> list[Draw]:
     out = [Draw(m, m) for m in ("fm", "fm_oracle", "rwr", "arfm")]
     for t in TEMPERATURES:
-        sampler = {"sampling": "advantage", "sampling_unit": "episode", "sampling_temperature": t}
-        train = tuple((f"data.{k}", v) for k, v in sampler.items())
-        out.append(Draw(f"fm-sample-episode-T{t:g}", "fm", train))
+        sampler = (
+            ("data.sampling", "advantage"),
+            ("data.sampling_unit", "episode"),
+            ("data.sampling_temperature", t),
+        )
+        out.append(Draw(f"fm-sample-episode-T{t:g}", "fm", sampler))
     out += [Draw(m, m) for m in ("fm_adv", "arfm_adv")]
     return out
 

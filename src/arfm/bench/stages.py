@@ -308,7 +308,7 @@ def label_settings(config: dict) -> dict:
 def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     """The TrainConfig of one run: the training preset, with the pipeline's dataset, method,
     lambda, length, seed and folder, then the unit's dotted settings (``cfg.train``)."""
-    from arfm.config import replace_path
+    from arfm.config import get_path, replace_path
     from arfm.train.presets import get_preset
 
     base = get_preset(cfg.preset)
@@ -333,11 +333,12 @@ def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):
     )
     for dotted, value in cfg.train:
         try:
-            config = replace_path(config, dotted, value)
-        except (AttributeError, TypeError) as err:
+            get_path(config, dotted)
+        except AttributeError as err:
             raise ValueError(
                 f"train setting {dotted!r}: no such TrainConfig field ({err})"
             ) from None
+        config = replace_path(config, dotted, value)  # validated as arfm train validates it
     return config
 
 

@@ -89,7 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     shown = shown_preset(getattr(parser, "command_line", []))
     values = get_preset(shown)
-    cfg_io.add_arguments(  # the preset's default depends on --policy.type (preset_name)
+    cfg_io.add_arguments(  # the preset's default depends on --policy.type (build_config)
         parser, TrainCommand, TrainCommand(), only=COMMAND_OPTIONS, no_default=("preset",),
         extra_help={"preset": f"(default: {by_policy})"},
     )  # fmt: skip
@@ -111,28 +111,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def preset_name(args: argparse.Namespace) -> str:
-    """--preset, or the default for the policy it names (--policy.type)."""
-    return getattr(args, "preset", None) or default_preset(getattr(args, "lerobot.kind", ""))
-
-
 def build_config(args: argparse.Namespace) -> TrainConfig:
     """The preset with the options applied; a LeRobot policy first takes LeRobot's lambda (auto)
     and LeRobot's optimiser and schedule preset for it (--lerobot.optimizer_preset), which the
     options then override.
     The preset's schedule is fitted to the run's length, the length it started with on --resume."""
-    given = vars(args)
-    if "policy.type" in given:
-        given = {**given, "lerobot.kind": policy_kind(given["policy.type"])}
-    repo_id = given.get("dataset.repo_id")
-    if repo_id and "data.dataset" not in given:  # --dataset.root names the folder itself
+    command = cfg_io.build(TrainCommand, args)
+    given = dict(vars(args))
+    if "policy.type" in given:  # only when given: a replayed run keeps its own policy
+        given["lerobot.kind"] = policy_kind(command.policy.type)
+    if command.dataset.repo_id and "data.dataset" not in given:  # --dataset.root: its folder
         from arfm.hub import resolve_dataset
 
-        given = {**given, "data.dataset": str(resolve_dataset(repo_id))}
+        given["data.dataset"] = str(resolve_dataset(command.dataset.repo_id))
+    if command.config_path:
+        return replayed_config(command, argparse.Namespace(**given))
+    # --preset, or the default for the policy --policy.type names
+    given["preset"] = command.preset or default_preset(given.get("lerobot.kind", ""))
     args = argparse.Namespace(**given)
-    if hasattr(args, "config_path"):
-        return replayed_config(args)
-    args = argparse.Namespace(**{**vars(args), "preset": preset_name(args)})
     preset = get_preset(args.preset)
     config = cfg_io.apply_arguments(preset, args)
     if config.lerobot.kind:  # LeRobot's lambda, whatever the preset (options override it)
@@ -145,7 +141,7 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
 
         steps = config.run.steps
         saved = (Path(config.run.out) if config.run.out else default_out(config)) / CONFIG_FILE
-        if getattr(args, "resume", False) and saved.is_file():
+        if command.resume and saved.is_file():
             steps = load_config(saved).run.steps
         values = optimizer_preset(config.lerobot, steps)
         preset = dataclasses.replace(preset, optim=dataclasses.replace(preset.optim, **values))
@@ -153,20 +149,20 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
     return config
 
 
-def replayed_config(args: argparse.Namespace) -> TrainConfig:
+def replayed_config(command: TrainCommand, args: argparse.Namespace) -> TrainConfig:
     """--config_path: the saved configuration (every value it was trained with: the preset's,
     a LeRobot policy's lambda and optimiser) with the options given applied on top."""
     from arfm.train.checkpoint import CONFIG_FILE, load_config
 
-    if hasattr(args, "preset"):
+    if command.preset:
         raise ValueError("give --preset or --config_path, not both (the file holds a whole run)")
-    path = Path(args.config_path)
+    path = Path(command.config_path)
     if path.is_dir():
         path = path / CONFIG_FILE
     if not path.is_file():
         raise FileNotFoundError(
-            f"--config_path {args.config_path}: no such file; give a run's {CONFIG_FILE} or the "
-            "run folder holding it"
+            f"--config_path {command.config_path}: no such file; give a run's {CONFIG_FILE} or "
+            "the run folder holding it"
         )
     return cfg_io.apply_arguments(load_config(path), args)
 
