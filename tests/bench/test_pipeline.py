@@ -27,18 +27,24 @@ def test_demo_runs_end_to_end_and_reports_every_method_and_noise(tmp_path, _ci_t
     )  # fmt: skip
     report = run_demo(cfg)
     text = report.read_text()
+    assert cfg.methods == ("fm", "fm_oracle", "fm_adv", "arfm")  # the demo's default
+    lead = text.split("| method |")[0]
+    assert "- **fm_adv** " in lead and "- **arfm** " in lead and "against fm " in lead
+    assert "Resolved: " in lead or "Not resolved:" in lead
     table = text.split("| method |")[1].split("\n\n")[0]
-    for method in ("fm", "rwr", "arfm", "reinbot"):
+    for method in ("fm", "fm_adv", "arfm"):
         assert f"| {method} |" in table
     assert "| fm_oracle (oracle filter) |" in table
-    assert "ReinboT's conditioning (RMS of the fused return encoding" in text
     assert "σ = 0 " in table and "σ = 0.2" in table
+    per_task = text.split("Per task, pooled over σ:")[1].split("\n\n")[1]
+    assert per_task.startswith("| method | reach-v3 | coffee-button-v3 |")
+    assert "fm_adv T = " in text  # the temperature the sampler chose
     assert "Reward preset `default`" in text and "mean over tasks: rho_rank" in text
     for name in ("sr_vs_noise.png", "training.png", "results.json"):
         assert (report.parent / name).stat().st_size > 0
     # Re-running reuses every finished stage: no file is rewritten.
     marks = {p: p.stat().st_mtime_ns for p in (tmp_path / "demo" / "eval").rglob("*.json")}
-    assert len(marks) == 2 * len(cfg.methods) == 10
+    assert len(marks) == 2 * len(cfg.methods) == 8
     run_demo(cfg)
     assert {p: p.stat().st_mtime_ns for p in marks} == marks
     # `arfm eval` needs only the checkpoint: suite and tasks come from its training data.

@@ -18,7 +18,7 @@ def test_the_plan_has_every_arm_and_the_references_keep_the_other_protocols_name
     assert names[:4] == ["fm", "fm_oracle", "rwr", "arfm"]  # the perturbation runs' folders
     assert set(names[4:]) == {
         "fm-sample-episode-T0.25", "fm-sample-episode-T0.5", "fm-sample-episode-T1",
-        "fm_adv", "arfm_adv",
+        "fm_adv", "arfm_adv", "recap",
     }  # fmt: skip
     items = [i["what"] for i in plan(cfg)]
     for name in names:
@@ -34,8 +34,8 @@ def test_methods_split_the_arms_between_processes():
 
     fm = names(("fm",))
     assert fm == ["fm", "fm-sample-episode-T0.25", "fm-sample-episode-T0.5", "fm-sample-episode-T1"]
-    rest = names(("fm_oracle", "rwr", "arfm", "fm_adv", "arfm_adv"))
-    assert set(rest) == {"fm_oracle", "rwr", "arfm", "fm_adv", "arfm_adv"}
+    rest = names(("fm_oracle", "rwr", "arfm", "fm_adv", "arfm_adv", "recap"))
+    assert set(rest) == {"fm_oracle", "rwr", "arfm", "fm_adv", "arfm_adv", "recap"}
     assert sorted(fm + rest) == sorted(names(()))  # disjoint methods: every arm once
     ablation = BenchConfig(protocol="ablation", preset="state-go", out="x", methods=("rwr",))
     assert ablation.names == ["rwr"]
@@ -98,6 +98,9 @@ def test_an_arm_sets_only_how_frames_are_drawn():
     assert by["arfm_adv"].setting_text == "advantage sampling, episode unit, T auto"
     assert by["fm-sample-episode-T0.5"].setting_text == "advantage sampling, episode unit, T = 0.5"
     assert by["rwr"].setting_text == "uniform batches (reference)"
+    recap = train_config(by["recap"].configure(base), "d", "recap", "o")
+    assert recap.data == ref.data and recap.objective.method == "recap"
+    assert by["recap"].setting_text == "uniform batches, conditioned on the improvement indicator"
 
 
 def _result(successes):

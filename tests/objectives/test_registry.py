@@ -27,7 +27,7 @@ def test_every_entry_point_offers_the_registry_s_methods():
 
     assert method_names() == METHOD_NAMES  # nothing registered beyond the built-in ones
     assert BenchConfig("multitask", "ci", (0,), "o").methods == METHOD_NAMES
-    assert PipelineConfig().methods == PAPER_METHODS  # the demo's comparison
+    assert set(PipelineConfig().methods) < set(METHOD_NAMES)  # the demo's comparison
     assert set(PAPER_METHODS) < set(METHOD_NAMES)
     parser = argparse.ArgumentParser()
     add_arguments(parser)

@@ -1,8 +1,10 @@
 """`arfm demo`: the whole pipeline on the embedded benchmark, in one folder, in minutes.
 
-Collect a small quality-diverse Meta-World dataset, label it, train pi0_mini with fm, rwr and
-arfm and its ReinboT variant (reinbot), evaluate each at several action-noise levels, and write
-report.md (table + plots) and results.json. The stages are those of :mod:`arfm.bench.stages`: a re-run skips finished ones.
+Collect a small quality-diverse Meta-World dataset, label it, train pi0_mini with fm, the oracle
+reference fm_oracle, the recipe fm_adv and arfm (arfm.bench.presets.DEMO_METHODS), evaluate each
+at two action-noise levels, and write report.md (the recipe against fm first, then the tables and
+plots) and results.json. The stages are those of :mod:`arfm.bench.stages`: a re-run skips
+finished ones.
 """
 
 from __future__ import annotations
@@ -12,7 +14,16 @@ from pathlib import Path
 
 from arfm import config as cfg_io
 from arfm.bench.parallel import Task, job_count, run_tasks
-from arfm.bench.report import grid_table, noise_label, plot_sr_vs_noise, plot_training, pool
+from arfm.bench.presets import DEMO_RECIPE
+from arfm.bench.report import (
+    Cell,
+    grid_table,
+    method_label,
+    noise_label,
+    plot_sr_vs_noise,
+    plot_training,
+    pool,
+)
 from arfm.bench.stages import (
     PipelineConfig,
     check_pipeline,
@@ -24,6 +35,7 @@ from arfm.bench.stages import (
     stage_label,
     stage_train,
 )
+from arfm.eval.metrics import newcombe_interval
 from arfm.io import atomic_write_json, atomic_write_text, check_writable
 from arfm.locks import OutputLock
 from arfm.objectives.registry import METHODS
@@ -40,9 +52,15 @@ def write_report(
     alpha = {m: [r["train/alpha"] for r in rows if "train/alpha" in r] for m, rows in logs.items()}
     ess = {m: [r["train/ess_frac"] for r in rows] for m, rows in logs.items()}
     reinbot = [r for r in logs.get("reinbot", []) if "train/cond_rms" in r]
+    temperature = {
+        m: rows[-1]["train/sampling_temperature"]
+        for m, rows in logs.items()
+        if rows and "train/sampling_temperature" in rows[-1]
+    }
 
     lines = [
         "# arfm demo report\n",
+        *lead_lines(cells),
         f"Suite `{cfg.suite}`, tasks: {', '.join(cfg.tasks) or 'all'}. "
         f"{cfg.episodes_per_task} demonstrations per task from corrupted scripted experts; "
         f"pi0_mini (`{cfg.preset}` preset, **state observation mode**: the 39-dim Meta-World state "
@@ -51,7 +69,8 @@ def write_report(
         "task and noise level from fixed initial states disjoint from the demonstrations'. "
         "Success rate in percent, 95% Wilson interval in brackets.\n",
         grid_table(cells, noises, column_label=noise_label, average="mean over σ"),
-        "",
+        "Per task, pooled over σ:\n",
+        grid_table(_per_task(evals), _tasks(evals)),
         "Methods: " + "; ".join(f"**{m}** — {METHODS[m].summary}" for m in evals) + ".\n",
         f"ARFM used λ = {lam_text(cfg)}. λ has units (loss² per unit of advantage); with the paper's "
         "5e-4 and these per-sample losses alpha* would sit at its floor and ARFM would be plain "
@@ -60,6 +79,7 @@ def write_report(
         + "; mean ESS/B: "
         + ", ".join(f"{m} {sum(v) / len(v):.3f}" for m, v in ess.items() if v)
         + ".\n",
+        *_sampling_lines(temperature),
         *_reinbot_lines(reinbot),
         "One training seed: the intervals cover evaluation episodes only, not the spread between "
         "training runs, which `arfm bench --seeds` measures. Read differences smaller than the "
@@ -78,6 +98,76 @@ def write_report(
     return path
 
 
+def lead_lines(cells: dict[str, dict[str, Cell]], base: str = "fm") -> list[str]:
+    """The report's first lines: every method's success rate pooled over tasks and noise levels
+    against ``base``'s, the difference with its Newcombe interval, and whether DEMO_RECIPE's and
+    ``base``'s Wilson intervals are apart (nothing without ``base``)."""
+    if base not in cells:
+        return []
+    pooled = {m: _pooled(by_noise.values()) for m, by_noise in cells.items()}
+    ref = pooled[base]
+    rows = []
+    for method, cell in pooled.items():
+        if method == base:
+            continue
+        lo, hi = newcombe_interval(cell.successes, cell.n, ref.successes, ref.n)
+        rows.append(
+            f"- **{method_label(method)}** {cell.text()} against {base} {ref.text()}: "
+            f"{100 * (cell.sr - ref.sr):+.1f} points [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+        )
+    lines = [
+        "Success rate in percent over every task and noise level, 95% Wilson interval in "
+        f"brackets; the difference from {base} with its 95% Newcombe interval:\n",
+        *rows,
+        "",
+    ]
+    if DEMO_RECIPE in pooled:
+        lines.append(_verdict(DEMO_RECIPE, pooled[DEMO_RECIPE], base, ref) + "\n")
+    return lines
+
+
+def _verdict(method: str, cell: Cell, base: str, ref: Cell) -> str:
+    """Whether two pooled cells' Wilson intervals are apart, and which is above."""
+    if cell.ci[0] > ref.ci[1]:
+        return (
+            f"**Resolved: {method} above {base}**, its whole interval above {base}'s (one "
+            "training seed: the intervals cover the evaluation episodes, not the spread between "
+            "training runs, which `arfm bench --seeds` measures)."
+        )
+    if ref.ci[0] > cell.ci[1]:
+        return f"**Resolved: {base} above {method}**, its whole interval above {method}'s."
+    return (
+        f"**Not resolved:** the intervals of {method} and {base} overlap; read the difference "
+        "as no difference."
+    )
+
+
+def _pooled(cells) -> Cell:
+    cells = list(cells)
+    return Cell(sum(c.successes for c in cells), sum(c.n for c in cells))
+
+
+def _tasks(evals: dict) -> list[str]:
+    """The evaluated tasks, in the evaluation's order."""
+    found = (t for by_noise in evals.values() for r in by_noise.values() for t in r["eval/tasks"])
+    return list(dict.fromkeys(found))
+
+
+def _per_task(evals: dict) -> dict[str, dict[str, Cell]]:
+    """method -> task -> the task's episodes pooled over the noise levels."""
+    return {
+        m: {
+            t: _pooled(
+                Cell(sum(r["eval/tasks"][t]["successes"]), len(r["eval/tasks"][t]["successes"]))
+                for r in by_noise.values()
+                if t in r["eval/tasks"]
+            )
+            for t in _tasks(evals)
+        }
+        for m, by_noise in evals.items()
+    }
+
+
 def _ranking_lines(labels: dict) -> list[str]:
     """How well the advantages that rwr, arfm (and reinbot's returns) train on rank the
     demonstrations, from the labeller's summary."""
@@ -91,6 +181,18 @@ def _ranking_lines(labels: dict) -> list[str]:
         "quality rank, negative = right; AUC of successful over failed episodes; rho against "
         f"length over successful episodes, negative = right), mean over tasks: "
         f"{ranking_figures(r['mean'])}. Per task: {per_task}.\n"
+    ]
+
+
+def _sampling_lines(temperature: dict[str, float]) -> list[str]:
+    """The temperature advantage sampling chose from the data (nothing without a sampler)."""
+    if not temperature:
+        return []
+    chosen = ", ".join(f"{m} T = {t:.3g}" for m, t in temperature.items())
+    return [
+        "Advantage sampling draws each episode in proportion to exp(mean R* / T), with T chosen "
+        "from the labels so that the draws come from a target share of the frames "
+        f"(docs/algorithm.md): {chosen}.\n"
     ]
 
 

@@ -21,6 +21,21 @@ learning curve at which every reinforced method has turned its advantages into s
 BENCH_N_ACTION_STEPS = 5
 """The bench setting's chunk execution: actions executed per predicted chunk at evaluation."""
 
+DEMO_TASKS: tuple[str, ...] = (
+    "plate-slide-v3", "plate-slide-back-v3", "faucet-close-v3", "door-unlock-v3",
+)  # fmt: skip
+"""`arfm demo`'s tasks: the four `goal` tasks with the widest gap between fm_oracle and fm on the
+learning curve at 2000 steps (evaluation seed 1, which the demo does not evaluate on). Chosen by
+the oracle's lead alone, which does not look at any reinforced method: a task that every method
+solves, or none, cannot show what the advantages add (docs/benchmark.md)."""
+DEMO_METHODS: tuple[str, ...] = ("fm", "fm_oracle", "fm_adv", "arfm")
+"""`arfm demo`'s methods: plain flow matching, the oracle reference, the recipe and ARFM."""
+DEMO_RECIPE = "fm_adv"
+"""The method whose difference from fm the demo's report leads with."""
+DEMO_STEPS = BENCH_STEPS // 2
+"""`arfm demo`'s training length: on half of the suite's tasks, half of BENCH_STEPS gives every
+task as many training samples as the bench setting does."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class BenchPreset:

@@ -11,6 +11,8 @@ so that every frame of a batch is a good one and the batch stays whole. The arms
     sampling     fm + advantage sampling, episode unit, T in TEMPERATURES (fixed)
                  fm_adv, arfm_adv: the registry's sampler methods, episode unit, T chosen from
                  the data for the target effective share (both places at once for arfm_adv)
+    conditioning recap: the RECAP-style baseline, the advantage as an input (an improvement
+                 indicator with classifier-free guidance) on uniform batches
     noise        sigma in {0, 0.2}
     suite        the bench preset's first suite
 
@@ -46,7 +48,10 @@ class Draw(Unit):
 
     @property
     def setting_text(self) -> str:
-        own = dict(get_method(self.method).data)  # a sampler method's own settings
+        spec = get_method(self.method)
+        own = dict(spec.data)  # a sampler method's own settings
+        if spec.policy == "recap":
+            return "uniform batches, conditioned on the improvement indicator"
         if own:
             return (
                 f"advantage sampling, {own['sampling_unit']} unit, T {own['sampling_temperature']}"
@@ -66,7 +71,7 @@ def draws() -> list[Draw]:
             ("data.sampling_temperature", t),
         )
         out.append(Draw(f"fm-sample-episode-T{t:g}", "fm", sampler))
-    out += [Draw(m, m) for m in ("fm_adv", "arfm_adv")]
+    out += [Draw(m, m) for m in ("fm_adv", "arfm_adv", "recap")]
     return out
 
 

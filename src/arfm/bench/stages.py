@@ -21,11 +21,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from arfm.bench.presets import BENCH_LAM
+from arfm.bench.presets import (
+    BENCH_LAM,
+    BENCH_N_ACTION_STEPS,
+    DEMO_METHODS,
+    DEMO_STEPS,
+    DEMO_TASKS,
+)
 from arfm.bench.report import read_result
 from arfm.core.settings import AlphaSolverConfig
 from arfm.io import atomic_write_json
-from arfm.objectives.registry import PAPER_METHODS, check_methods
+from arfm.objectives.registry import check_methods
 
 
 @dataclass(frozen=True)
@@ -36,7 +42,7 @@ class PipelineConfig:
     """Output folder (dataset, labels, runs, evaluations, report)."""
     suite: str = "goal"
     """Meta-World suite the demonstrations come from."""
-    tasks: tuple[str, ...] = ("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3")
+    tasks: tuple[str, ...] = DEMO_TASKS
     """Tasks of the suite to use (empty = all of them)."""
     episodes_per_task: int = 30
     """Demonstrations collected per task (every corruption profile in turn)."""
@@ -44,21 +50,21 @@ class PipelineConfig:
     """Camera size of the dataset (the image reward components use it; the demo policy does not)."""
     preset: str = "bench"
     """Training preset (state mode; bench: flat learning rate and a warmed-up EMA, the settings of the bench and its learning curve)."""
-    steps: int = 1000
+    steps: int = DEMO_STEPS
     """Training steps per method."""
-    methods: tuple[str, ...] = PAPER_METHODS
-    """Methods to train and compare (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations; default: the paper's methods and the oracle)."""
+    methods: tuple[str, ...] = DEMO_METHODS
+    """Methods to train and compare (fm_oracle: the oracle reference, fm on the clean and pauses demonstrations; arfm demo's report leads with fm_adv against fm when both are among them)."""
     lam: float | Literal["auto"] = BENCH_LAM
     """ARFM's lambda (units: loss^2 per advantage), or auto (calibrated over the run to target_ess, docs/algorithm.md); the default is the bench's calibration (arfm.bench.presets.BENCH_LAM)."""
     target_ess: float = AlphaSolverConfig.target_ess
     """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
     iters: int = AlphaSolverConfig.iters
     """M: Algorithm 1's bisection steps (arfm)."""
-    noise: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3)
+    noise: tuple[float, ...] = (0.0, 0.2)
     """Action-noise sigmas of the evaluation."""
-    eval_episodes_per_task: int = 20
+    eval_episodes_per_task: int = 25
     """Evaluation episodes per task and noise level (fixed seeded initial states)."""
-    n_action_steps: int | None = None
+    n_action_steps: int | None = BENCH_N_ACTION_STEPS
     """Evaluation: actions executed per predicted chunk before the policy is asked again (none: the policy's own, 10 for pi0_mini's state presets)."""
     eval_max_steps: int | None = None
     """Evaluation: the step limit of every episode (none: each task's own, three times its clean expert's mean length)."""
