@@ -20,7 +20,10 @@ def test_lead_pools_the_noise_levels_and_gives_newcombe_difference():
     (row,) = [line for line in lines if line.startswith("- **fm_adv**")]
     lo, hi = newcombe_interval(70, 100, 30, 100)
     (wl, wh), (fl, fh) = wilson_interval(70, 100), wilson_interval(30, 100)
-    assert f"70.0 [{100 * wl:.1f}, {100 * wh:.1f}] against fm 30.0 [{100 * fl:.1f}," in row
+    assert (
+        f"70.0 [{100 * wl:.1f}, {100 * wh:.1f}] against fm 30.0 [{100 * fl:.1f}, {100 * fh:.1f}]"
+        in row
+    )
     assert row.endswith(f"+40.0 points [{100 * lo:+.1f}, {100 * hi:+.1f}]")
     assert lines[-1].startswith("**Resolved: fm_adv above fm**")
 
