@@ -171,7 +171,9 @@ def test_n_action_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
         PipelineConfig(n_action_steps=0)
 
     # an evaluation written at n_action_steps 10 is not reused by a run evaluated at 5 ...
-    cfg = PipelineConfig(suite="tiny", tasks=(), eval_episodes_per_task=2, noise=(0.0,))
+    cfg = PipelineConfig(
+        suite="tiny", tasks=(), eval_episodes_per_task=2, noise=(0.0,), n_action_steps=None
+    )
     recorded = {"eval/sr": 0.5, "eval/tasks": {"reach-v3": {"successes": [True, False]}}}
     recorded["config"] = {**vars(runner_config(cfg)), "n_action_steps": 10}
     recorded["config"]["tasks"] = None
@@ -209,3 +211,40 @@ def test_eval_max_steps_reaches_the_evaluation_and_a_reused_evaluation_must_shar
     short = PipelineConfig(**{**vars(cfg), "eval_max_steps": 40})
     with pytest.raises(ValueError, match="max_steps None there, 40 now"):
         evaluate_run(short, tmp_path / "no-run", {0.0: path})
+
+
+def _collection(data: Path, **record) -> None:
+    """A collection record as `arfm collect` writes it, with the fields check_collection reads."""
+    import json
+
+    from arfm.data.episodes import COLLECTION_FILE
+
+    fields = {
+        "suite": "tiny", "tasks": [{"name": "reach-v3"}, {"name": "coffee-button-v3"}],
+        "episodes_per_task": 3, "seeds": {"seed": 0}, "image_size": 32, **record,
+    }  # fmt: skip
+    (data / COLLECTION_FILE).parent.mkdir(parents=True)
+    (data / COLLECTION_FILE).write_text(json.dumps(fields))
+
+
+def test_a_collection_of_other_settings_is_refused_not_reused(tmp_path, monkeypatch):
+    import pytest
+
+    from arfm.bench import demo, stages
+    from arfm.envs import collect
+
+    monkeypatch.setattr(collect, "collect", lambda *a: pytest.fail("collected again"))
+    cfg = PipelineConfig(suite="tiny", tasks=(), episodes_per_task=3, image_size=32)
+    _collection(tmp_path / "same")
+    stages.stage_collect(cfg, tmp_path / "same")  # the same settings: reused
+    _collection(tmp_path / "other", episodes_per_task=30, tasks=[{"name": "reach-v3"}])
+    with pytest.raises(ValueError) as err:
+        stages.stage_collect(cfg, tmp_path / "other")
+    assert "episodes per task 30 (asked: 3)" in str(err.value)
+    assert "tasks ['reach-v3'] (asked: ['reach-v3', 'coffee-button-v3'])" in str(err.value)
+    assert "suite" not in str(err.value).split("settings: ")[1]  # only what differs is named
+    # the demo refuses it before writing anything
+    _collection(tmp_path / "demo" / "data", seeds={"seed": 1})
+    with pytest.raises(ValueError, match=r"seed 1 \(asked: 0\)"):
+        demo.run_demo(PipelineConfig(**{**vars(cfg), "out": str(tmp_path / "demo")}))
+    assert sorted(p.name for p in (tmp_path / "demo").iterdir()) == ["data"]

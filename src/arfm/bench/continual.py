@@ -206,9 +206,11 @@ def check(spec: Spec) -> None:
 def collected_config(spec: Spec, suite: str, k: int) -> stages.PipelineConfig:
     """A suite's collection: the preset's demonstrations per task, or more where a stage asks for
     more (labelled over all of them, so that a few-shot stage's advantages are standardised over a
-    task's whole quality-diverse set, as with a real dataset of many demonstrations)."""
+    task's whole quality-diverse set, as with a real dataset of many demonstrations), or what is
+    collected already where that is more still (each stage selects its first k)."""
     base = spec.base(suite, spec.seeds[0])
-    return replace(base, episodes_per_task=max(k, base.episodes_per_task))
+    collected = _collected_per_task(layout.data_dir(spec.root, suite)) or 0
+    return replace(base, episodes_per_task=max(k, base.episodes_per_task, collected))
 
 
 def _collected_per_task(data: Path) -> int | None:

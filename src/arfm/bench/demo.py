@@ -53,7 +53,7 @@ def write_report(
     ess = {m: [r["train/ess_frac"] for r in rows] for m, rows in logs.items()}
     reinbot = [r for r in logs.get("reinbot", []) if "train/cond_rms" in r]
     temperature = {
-        m: rows[-1]["train/sampling_temperature"]
+        m: (rows[-1]["train/sampling_temperature"], rows[-1]["train/sampled_frac"])
         for m, rows in logs.items()
         if rows and "train/sampling_temperature" in rows[-1]
     }
@@ -184,15 +184,18 @@ def _ranking_lines(labels: dict) -> list[str]:
     ]
 
 
-def _sampling_lines(temperature: dict[str, float]) -> list[str]:
-    """The temperature advantage sampling chose from the data (nothing without a sampler)."""
+def _sampling_lines(temperature: dict[str, tuple[float, float]]) -> list[str]:
+    """The temperature advantage sampling chose from the data and the share of the frames it
+    draws from (nothing without a sampler)."""
     if not temperature:
         return []
-    chosen = ", ".join(f"{m} T = {t:.3g}" for m, t in temperature.items())
+    chosen = ", ".join(
+        f"{m} T = {t:.3g} (draws from {share:.2f} of the frames)"
+        for m, (t, share) in temperature.items()
+    )
     return [
         "Advantage sampling draws each episode in proportion to exp(mean R* / T), with T chosen "
-        "from the labels so that the draws come from a target share of the frames "
-        f"(docs/algorithm.md): {chosen}.\n"
+        f"from the labels for a target share of the frames (docs/algorithm.md): {chosen}.\n"
     ]
 
 

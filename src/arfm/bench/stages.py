@@ -124,12 +124,44 @@ def stage_collect(cfg: PipelineConfig, data: Path) -> None:
     from arfm.envs.collect import collect
 
     if (data / COLLECTION_FILE).is_file():
+        check_collection(cfg, data)
         say(f"dataset: reusing {data}")
         return
     say(
         f"collecting {cfg.episodes_per_task} episodes x {len(cfg.tasks) or 'all'} tasks of suite {cfg.suite}"
     )
     collect(collect_config(cfg, data))
+
+
+def check_collection(cfg: PipelineConfig, data: Path) -> None:
+    """Refuse to reuse a finished collection in ``data`` that was made with other settings
+    (suite, tasks, demonstrations per task, seed, camera size) than ``cfg`` asks for: the runs
+    would train on other data than their configuration says, silently."""
+    from arfm.data.episodes import COLLECTION_FILE
+    from arfm.envs.suites import resolve_tasks
+
+    record = json.loads((data / COLLECTION_FILE).read_text())
+    wanted = {
+        "suite": cfg.suite,
+        "tasks": list(resolve_tasks(cfg.suite, cfg.tasks or None)),
+        "episodes per task": cfg.episodes_per_task,
+        "seed": cfg.seed,
+        "image size": cfg.image_size,
+    }
+    found = {
+        "suite": record.get("suite"),
+        "tasks": [t.get("name") for t in record.get("tasks", [])],
+        "episodes per task": record.get("episodes_per_task"),
+        "seed": record.get("seeds", {}).get("seed"),
+        "image size": record.get("image_size"),
+    }
+    differ = [f"{k} {found[k]} (asked: {wanted[k]})" for k in wanted if found[k] != wanted[k]]
+    if differ:
+        raise ValueError(
+            f"{data} holds a collection made with other settings: {'; '.join(differ)}. Give "
+            f"another --out, or move {data} away to collect anew (the runs beside it were "
+            "trained on it)"
+        )
 
 
 def collect_config(cfg: PipelineConfig, data: Path):
@@ -152,6 +184,7 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
     """Build every configuration the stages will build, before the first stage runs: a bad
     option (preset, suite, tasks, lambda, noise, ...) fails here, before any work and before
     anything is written."""
+    from arfm.data.episodes import COLLECTION_FILE
     from arfm.envs.suites import resolve_tasks
 
     try:
@@ -161,6 +194,8 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
             f"{err}; give --tasks of suite {cfg.suite!r} (an empty --tasks '' takes all of them)"
         ) from None
     collect_config(cfg, root / "data")
+    if (root / "data" / COLLECTION_FILE).is_file():
+        check_collection(cfg, root / "data")
     for method in cfg.methods:
         train_config(cfg, root / "data", method, root / "runs" / method)
     runner_config(cfg)
