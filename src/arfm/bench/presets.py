@@ -97,7 +97,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         suite_tasks={"goal": ("door-unlock-v3",), "object": ("coffee-push-v3",)},
         not_the_setting="tests: seconds, not success",
     ),
-    # The demo's four goal tasks at the demo's scale, for several seeds.
+    # Four goal tasks at a small scale (the demo training preset, 1000 steps), for several seeds.
     "state-goal4": BenchPreset(
         suites=("goal",),
         episodes_per_task=30,
@@ -107,7 +107,8 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         lam=DEMO_PRESET_LAM,
         eval_episodes_per_task=20,
         tasks=("door-lock-v3", "door-unlock-v3", "handle-press-v3", "handle-pull-v3"),
-        not_the_setting="the demo's scale for several seeds (results/demo's literal-reward runs)",
+        not_the_setting="the scale of the literal-reward runs in docs/results.md (the demo "
+        "training preset at 1000 steps)",
     ),
     # The comparison of methods at the bench setting: the full goal and object suites, 35
     # demonstrations per task (5 per corruption profile), the bench training preset for
