@@ -6,10 +6,14 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 # One thread count for every test, whatever else loads the machine (arfm.threads would adapt to
 # the load; a resumed run must run with the thread count of the run it compares with): the
-# machine's cores, shared out among pytest-xdist's workers when the suite runs in several.
-os.environ.setdefault(
-    "OMP_NUM_THREADS",
-    str(max(1, len(os.sched_getaffinity(0)) // int(os.getenv("PYTEST_XDIST_WORKER_COUNT", "1")))),
+# OMP_NUM_THREADS pytest was started with, else the machine's cores shared out among
+# pytest-xdist's workers. The workers inherit the environment of the controlling process, which
+# loads this file first: it passes on what the user gave, so that a worker does not take the
+# controller's whole-machine count for the user's.
+_GIVEN = "ARFM_TESTS_GIVEN_OMP_NUM_THREADS"
+os.environ.setdefault(_GIVEN, os.environ.get("OMP_NUM_THREADS", ""))
+os.environ["OMP_NUM_THREADS"] = os.environ[_GIVEN] or str(
+    max(1, len(os.sched_getaffinity(0)) // int(os.getenv("PYTEST_XDIST_WORKER_COUNT", "1")))
 )
 
 import pytest

@@ -71,7 +71,7 @@ def test_lam_auto_reaches_the_training_config_from_demo_and_bench():
     )
 
 
-def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path):
+def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path, monkeypatch):
     """Labels are reused only when every label-deciding setting matches. A suite's runs train on
     the settings its record (eval/SUITE/labels.json, kept with the evaluations) says it began
     with, so an upgrade that changes the default reward does not mix old and new advantages in
@@ -97,6 +97,9 @@ def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path):
     from arfm.rewards.labeller import label_dataset
     from tests.data.builders import metaworld_episode, write_dataset
 
+    from arfm.rewards import plots
+
+    monkeypatch.setattr(plots, "write_plots", lambda *a: {})  # what is labelled, not its plots
     rng = np.random.default_rng(0)
     episodes = [metaworld_episode(rng, "reach the goal", n, 16, 0.0, True) for n in (20, 24, 22)]
     data = write_dataset(tmp_path / "data" / "goal", episodes, fps=80)
