@@ -10,9 +10,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # pytest-xdist's workers. The workers inherit the environment of the controlling process, which
 # loads this file first: it passes on what the user gave, so that a worker does not take the
 # controller's whole-machine count for the user's.
-_GIVEN = "ARFM_TESTS_GIVEN_OMP_NUM_THREADS"
-os.environ.setdefault(_GIVEN, os.environ.get("OMP_NUM_THREADS", ""))
-os.environ["OMP_NUM_THREADS"] = os.environ[_GIVEN] or str(
+os.environ.setdefault("ARFM_TESTS_GIVEN_OMP_NUM_THREADS", os.environ.get("OMP_NUM_THREADS", ""))
+os.environ["OMP_NUM_THREADS"] = os.environ["ARFM_TESTS_GIVEN_OMP_NUM_THREADS"] or str(
     max(1, len(os.sched_getaffinity(0)) // int(os.getenv("PYTEST_XDIST_WORKER_COUNT", "1")))
 )
 

@@ -93,11 +93,10 @@ def test_a_suite_keeps_the_label_settings_its_runs_began_with(tmp_path, monkeypa
         suite_label_settings,
         wanted_label_settings,
     )
+    from arfm.rewards import plots
     from arfm.rewards.config import RewardConfig
     from arfm.rewards.labeller import label_dataset
     from tests.data.builders import metaworld_episode, write_dataset
-
-    from arfm.rewards import plots
 
     monkeypatch.setattr(plots, "write_plots", lambda *a: {})  # what is labelled, not its plots
     rng = np.random.default_rng(0)
