@@ -217,6 +217,7 @@ def test_no_checkpoint_is_written_of_nan_weights(labelled_dataset, tmp_path):
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000002", "last"]
 
 
+@pytest.mark.slow  # two `arfm train` processes, each importing torch and LeRobot
 def test_ctrl_c_prints_a_line_not_a_traceback_and_the_run_resumes(labelled_dataset, tmp_path):
     import signal
     import subprocess
