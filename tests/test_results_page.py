@@ -1,0 +1,98 @@
+"""docs/results.md's tables are what tools/results_page.py builds from the committed results."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _tool():
+    spec = importlib.util.spec_from_file_location(
+        "results_page", ROOT / "tools" / "results_page.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+TABLES = """# arfm bench: x
+
+## Multi-task
+
+| a |
+|---|
+| 1 |
+
+### goal: per noise level
+
+| b |
+|---|
+| 2 |
+
+## Differences
+
+| c |
+|---|
+| 3 |
+"""
+
+
+def test_a_region_gets_the_section_it_names_and_only_it(tmp_path):
+    tool = _tool()
+    (tmp_path / "results" / "x").mkdir(parents=True)
+    (tmp_path / "results" / "x" / "tables.md").write_text(TABLES)
+    page = (
+        "prose\n\n<!-- table: results/x/tables.md § Multi-task -->\n| stale |\n<!-- end table -->\n"
+        "\nmore prose\n<!-- table: results/x/tables.md § Differences -->\n<!-- end table -->\n"
+    )
+    built = tool.fill(page, tmp_path)
+    # a section runs to the next heading of its level: the ### below it belongs to it
+    assert built.split("§ Multi-task -->\n")[1].split("\n<!-- end table -->")[0] == (
+        "| a |\n|---|\n| 1 |\n\n### goal: per noise level\n\n| b |\n|---|\n| 2 |"
+    )
+    assert "§ Differences -->\n| c |\n|---|\n| 3 |\n<!-- end table -->" in built
+    assert built.startswith("prose\n\n") and "\nmore prose\n" in built and "stale" not in built
+    assert tool.fill(built, tmp_path) == built  # building twice changes nothing
+    whole = tool.fill("<!-- table: results/x/tables.md -->\n<!-- end table -->", tmp_path)
+    assert whole == f"<!-- table: results/x/tables.md -->\n{TABLES.strip()}\n<!-- end table -->"
+
+
+def test_a_region_naming_a_missing_section_or_file_is_an_error(tmp_path):
+    tool = _tool()
+    (tmp_path / "results" / "x").mkdir(parents=True)
+    (tmp_path / "results" / "x" / "tables.md").write_text(TABLES)
+    with pytest.raises(ValueError, match="no heading 'Ablation'"):
+        tool.fill("<!-- table: results/x/tables.md § Ablation -->\n<!-- end table -->", tmp_path)
+    with pytest.raises(ValueError, match=r"results/y/tables\.md, which does not exist"):
+        tool.fill("<!-- table: results/y/tables.md -->\n<!-- end table -->", tmp_path)
+
+
+def test_a_bench_folder_is_rebuilt_with_the_configuration_it_recorded(tmp_path):
+    import json
+
+    tool = _tool()
+    folder = tmp_path / "f"
+    folder.mkdir()
+    config = {
+        "protocol": "continual", "preset": "state-lgo", "seeds": [0, 1, 2],
+        "methods": ["fm", "arfm"], "suite": None, "sequences": ["G20>G10+O10"], "arms": [],
+        "lam": None, "target_ess": 0.8, "progress": False,
+    }  # fmt: skip
+    (folder / "results.json").write_text(json.dumps({"config": config}))
+    argv = tool.rebuild_command(folder)
+    assert argv[1:5] == ["-m", "arfm", "bench", "--protocol"]
+    flags = dict(zip(argv[4::2], argv[5::2], strict=False))
+    assert flags["--sequences"] == "G20>G10+O10" and flags["--methods"] == "fm,arfm"
+    assert flags["--seeds"] == "0,1,2" and flags["--progress"] == "false"
+    assert (
+        "--suite" not in flags and "--lam" not in flags and argv[-2:] == ["--report_only", "true"]
+    )
+    assert tool.rebuild_command(tmp_path) is None  # nothing recorded: not rebuilt
+
+
+@pytest.mark.slow
+def test_the_committed_tables_and_page_are_what_the_tool_builds():
+    problems = _tool().check()
+    assert not problems, "\n".join(problems) + "\nrun: python tools/results_page.py"

@@ -1,0 +1,190 @@
+"""Build the tables of docs/results.md from the committed raw results in results/.
+
+    python tools/results_page.py           # rebuild, in place
+    python tools/results_page.py --check   # exit 1 naming what differs; changes nothing
+
+Two steps, each from files alone (no training, no simulation):
+
+1. Every results folder with a recorded configuration has its tables rebuilt from its raw
+   results: a folder of ``arfm bench`` (``results.json`` with its ``config``) by ``arfm bench
+   --report_only`` with that configuration, the learning curve (``curve.json`` with its
+   ``settings``) by ``benchmarks/learning_curve.py --report_only``. Their tables.md / curve.md
+   and plots are what the code makes of the evaluation JSONs.
+2. Every generated region of the page is replaced by the section of the file it names::
+
+       <!-- table: results/bench-e/tables.md § Differences over all suites (goal, object) -->
+       ...
+       <!-- end table -->
+
+   (without ``§ heading`` the whole file). The prose around the regions is written by hand; the
+   numbers in the regions are the rebuilt files'.
+
+``--check`` rebuilds into a temporary copy and compares: tests/test_results_page.py runs it, so
+a committed table that is not what the code makes of the committed raw results fails CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGE = Path("docs/results.md")
+REGION = re.compile(
+    r"^<!-- table: (?P<file>\S+?)(?: § (?P<section>.+?))? -->\n(?P<body>.*?)^<!-- end table -->$",
+    re.M | re.S,
+)
+
+
+FROZEN = {
+    "sampling-before-e": "its arms rwr-sample-episode-T1 and fm-sample-frame-T1 are not among "
+    "today's sampling protocol's, so today's report would drop them",
+}
+"""Folders whose tables today's code no longer rebuilds, with the reason: left as committed."""
+
+
+def rebuild_command(folder: Path) -> list[str] | None:
+    """The command that rebuilds a results folder's tables in place (None: nothing recorded, or
+    the folder is FROZEN)."""
+    if folder.name in FROZEN:
+        return None
+    if (folder / "results.json").is_file():
+        config = json.loads((folder / "results.json").read_text()).get("config", {})
+        if "protocol" not in config:
+            return None
+        argv = [sys.executable, "-m", "arfm", "bench", "--protocol", config["protocol"]]
+        argv += ["--preset", config["preset"], "--seeds", _join(config["seeds"])]
+        argv += ["--methods", _join(config["methods"]), "--out", _path(folder)]
+        for name in ("suite", "sequences", "arms", "lam"):
+            if config.get(name) not in (None, [], ()):
+                value = config[name]
+                argv += [f"--{name}", _join(value) if isinstance(value, list) else str(value)]
+        argv += ["--progress", str(config.get("progress", True)).lower()]
+        return [*argv, "--target_ess", str(config["target_ess"]), "--report_only", "true"]
+    if (folder / "curve.json").is_file():
+        settings = json.loads((folder / "curve.json").read_text())["settings"]
+        argv = [sys.executable, str(ROOT / "benchmarks" / "learning_curve.py")]
+        for name, value in settings.items():
+            if name in ("out", "results") or value in (None, [], False):
+                continue
+            if value is True:
+                argv.append(f"--{name}")
+            else:
+                argv += [f"--{name}", _join(value) if isinstance(value, list) else str(value)]
+        return [*argv, "--out", _path(folder), "--results", _path(folder), "--report_only"]
+    return None
+
+
+def _join(values) -> str:
+    return ",".join(map(str, values))
+
+
+def _path(folder: Path) -> str:
+    """As the committed files record it: relative to the repository where it is inside it."""
+    return str(folder.relative_to(ROOT)) if folder.is_relative_to(ROOT) else str(folder)
+
+
+def rebuild(results: Path) -> list[Path]:
+    """Rebuild every folder of ``results`` that records how; returns those folders."""
+    done = []
+    for folder in sorted(p for p in results.iterdir() if p.is_dir()):
+        argv = rebuild_command(folder)
+        if argv is None:
+            continue
+        run = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+        if run.returncode != 0:
+            raise RuntimeError(f"rebuilding {folder} failed ({' '.join(argv)}):\n{run.stderr}")
+        done.append(folder)
+    return done
+
+
+def section(text: str, heading: str | None, where: str) -> str:
+    """The lines under the markdown heading ``heading`` (to the next heading of its level or
+    above), or the whole text; without the heading line and surrounding blank lines."""
+    lines = text.splitlines()
+    if heading is None:
+        return "\n".join(lines).strip("\n")
+    for i, line in enumerate(lines):
+        m = re.match(r"^(#+) (.*)$", line)
+        if m and m.group(2).strip() == heading:
+            level, body = len(m.group(1)), []
+            for rest in lines[i + 1 :]:
+                h = re.match(r"^(#+) ", rest)
+                if h and len(h.group(1)) <= level:
+                    break
+                body.append(rest)
+            return "\n".join(body).strip("\n")
+    raise ValueError(f"{where}: no heading {heading!r}")
+
+
+def fill(page: str, root: Path) -> str:
+    """The page with every generated region replaced by the section it names (files under
+    ``root``)."""
+
+    def body(m: re.Match) -> str:
+        path = root / m.group("file")
+        if not path.is_file():
+            raise ValueError(f"{PAGE}: a region names {m.group('file')}, which does not exist")
+        text = section(path.read_text(), m.group("section"), m.group("file"))
+        head = m.group(0).split("\n", 1)[0]
+        return f"{head}\n{text}\n<!-- end table -->"
+
+    return REGION.sub(body, page)
+
+
+def _diff(old: str, new: str, name: str) -> str:
+    return "".join(
+        difflib.unified_diff(
+            old.splitlines(True), new.splitlines(True), f"{name} (committed)", f"{name} (built)"
+        )
+    )
+
+
+def check() -> list[str]:
+    """What differs between the committed files and what this builds (empty: nothing)."""
+    problems = []
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp)
+        shutil.copytree(ROOT / "results", copy / "results")
+        for folder in rebuild(copy / "results"):
+            for built in sorted(folder.glob("*.md")):
+                committed = ROOT / built.relative_to(copy)
+                if committed.name != "README.md" and committed.read_text() != built.read_text():
+                    name = str(committed.relative_to(ROOT))
+                    problems.append(_diff(committed.read_text(), built.read_text(), name))
+        page = (ROOT / PAGE).read_text()
+        built = fill(page, copy)
+        if built != page:
+            problems.append(_diff(page, built, str(PAGE)))
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--check", action="store_true", help="compare only; exit 1 on a difference")
+    args = parser.parse_args(argv)
+    if args.check:
+        problems = check()
+        for problem in problems:
+            print(problem)
+        if problems:
+            print(
+                f"{len(problems)} file(s) differ: run python tools/results_page.py", file=sys.stderr
+            )
+        return 1 if problems else 0
+    for folder in rebuild(ROOT / "results"):
+        print(f"rebuilt {folder.relative_to(ROOT)}")
+    (ROOT / PAGE).write_text(fill((ROOT / PAGE).read_text(), ROOT))
+    print(f"filled {PAGE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
