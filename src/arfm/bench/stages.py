@@ -159,8 +159,8 @@ def check_collection(cfg: PipelineConfig, data: Path) -> None:
     if differ:
         raise ValueError(
             f"{data} holds a collection made with other settings: {'; '.join(differ)}. Give "
-            f"another --out, or move {data} away to collect anew (the runs beside it were "
-            "trained on it)"
+            "another --out, or move the output folder away (its runs were trained on that "
+            "dataset) to start anew"
         )
 
 
