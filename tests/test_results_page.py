@@ -96,3 +96,37 @@ def test_a_bench_folder_is_rebuilt_with_the_configuration_it_recorded(tmp_path):
 def test_the_committed_tables_and_page_are_what_the_tool_builds():
     problems = _tool().check()
     assert not problems, "\n".join(problems) + "\nrun: python tools/results_page.py"
+
+
+def test_the_headline_pools_the_seeds_every_method_has_and_gives_the_gap_closed(tmp_path):
+    import json
+
+    tool = _tool()
+    evals = tmp_path / "results" / "sampling-object" / "eval" / "object"
+    sr = {"fm_adv": 0.8, "arfm": 0.5, "rwr": 0.4, "fm": 0.2, "fm_oracle": 0.7}
+    for method, p in sr.items():
+        for seed in ("seed0", "seed1"):
+            if method == "rwr" and seed == "seed1":
+                continue  # a seed one method lacks is left out for all
+            for noise in ("noise0.json", "noise0.2.json"):
+                path = evals / method / seed / noise
+                path.parent.mkdir(parents=True, exist_ok=True)
+                k = round(10 * p)
+                tasks = {"t": {"successes": [True] * k + [False] * (10 - k)}}
+                path.write_text(json.dumps({"eval/tasks": tasks}))
+    assert tool.headline(tmp_path / "nowhere") is None
+    text = tool.headline(tmp_path)
+    assert "object: 1 seed(s), σ ∈ {0, 0.2} (`results/sampling-object`)" in text
+    rows = {r.split(" | ")[0].lstrip("| "): r for r in text.splitlines() if r.startswith("| ")}
+    assert list(rows) == [
+        "method",
+        "fm_adv (recipe)",
+        "arfm",
+        "rwr",
+        "fm",
+        "fm_oracle (oracle filter)",
+    ]
+    assert rows["fm_adv (recipe)"].startswith("| fm_adv (recipe) | 80.0 [")
+    assert rows["fm_adv (recipe)"].endswith("| +1.20 |")  # (0.8 - 0.2) / (0.7 - 0.2)
+    assert rows["arfm"].endswith("| +0.60 |") and rows["fm"].endswith("| +0.00 |")
+    assert "goal" not in rows["method"]  # a suite without its folder is left out

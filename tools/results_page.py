@@ -1,16 +1,18 @@
-"""Build the tables of docs/results.md from the committed raw results in results/.
+"""Build the tables of docs/results.md and the README from the committed raw results.
 
     python tools/results_page.py           # rebuild, in place
     python tools/results_page.py --check   # exit 1 naming what differs; changes nothing
 
-Two steps, each from files alone (no training, no simulation):
+Three steps, each from files alone (no training, no simulation):
 
 1. Every results folder with a recorded configuration has its tables rebuilt from its raw
    results: a folder of ``arfm bench`` (``results.json`` with its ``config``) by ``arfm bench
    --report_only`` with that configuration, the learning curve (``curve.json`` with its
    ``settings``) by ``benchmarks/learning_curve.py --report_only``. Their tables.md / curve.md
    and plots are what the code makes of the evaluation JSONs.
-2. Every generated region of the page is replaced by the section of the file it names::
+2. The README's headline table, results/headline.md, from the sampling protocol's run of each
+   suite (HEADLINE_SOURCES).
+3. Every generated region of the pages is replaced by the section of the file it names::
 
        <!-- table: results/bench-e/tables.md § Differences over all suites (goal, object) -->
        ...
@@ -36,7 +38,12 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PAGE = Path("docs/results.md")
+PAGES = (Path("docs/results.md"), Path("README.md"))
+HEADLINE = Path("results/headline.md")
+HEADLINE_SOURCES = {"goal": "results/sampling-goal", "object": "results/sampling-object"}
+"""The sampling protocol's run per suite at the bench setting: every method of the headline."""
+HEADLINE_METHODS = ("fm_adv", "arfm", "rwr", "fm", "fm_oracle")
+"""The recommended recipe, arfm, rwr, fm and the oracle reference."""
 REGION = re.compile(
     r"^<!-- table: (?P<file>\S+?)(?: § (?P<section>.+?))? -->\n(?P<body>.*?)^<!-- end table -->$",
     re.M | re.S,
@@ -124,6 +131,55 @@ def section(text: str, heading: str | None, where: str) -> str:
     raise ValueError(f"{where}: no heading {heading!r}")
 
 
+def headline(root: Path) -> str | None:
+    """The README's headline table from the HEADLINE_SOURCES folders under ``root``: each
+    method's SR per suite, pooled over the run's noise levels and the seeds that every method
+    has at all of them, and the fraction of the oracle gap it closes (None: no source folder)."""
+    from arfm.bench.report import markdown_table, method_label, pool_seeds
+
+    cells, notes = {}, []
+    for suite, folder in HEADLINE_SOURCES.items():
+        evals = root / folder / "eval" / suite
+        files = {  # method -> seed -> its evaluation files, one per noise level
+            m: {d.name: sorted(d.glob("noise*.json")) for d in sorted((evals / m).glob("seed*"))}
+            for m in HEADLINE_METHODS
+        }
+        noises = {p.name for by_seed in files.values() for ps in by_seed.values() for p in ps}
+        seeds = [
+            s for s in files["fm"]
+            if all({p.name for p in files[m].get(s, [])} == noises for m in HEADLINE_METHODS)
+        ]  # fmt: skip
+        if not seeds:
+            continue
+        cells[suite] = {
+            m: pool_seeds([[json.loads(p.read_text()) for p in files[m][s]] for s in seeds])
+            for m in HEADLINE_METHODS
+        }
+        sigmas = ", ".join(sorted(n.removeprefix("noise").removesuffix(".json") for n in noises))
+        notes.append(f"{suite}: {len(seeds)} seed(s), σ ∈ {{{sigmas}}} (`{folder}`)")
+    if not cells:
+        return None
+    header = ["method"] + [f"{suite} {what}" for suite in cells for what in ("SR", "gap closed")]
+    rows = []
+    for m in HEADLINE_METHODS:
+        row = [method_label(m) + (" (recipe)" if m == HEADLINE_METHODS[0] else "")]
+        for by in cells.values():
+            lo, hi, cell = by["fm"].sr, by["fm_oracle"].sr, by[m]
+            row += [cell.text(), f"{(cell.sr - lo) / (hi - lo):+.2f}" if hi > lo else "–"]
+        rows.append(row)
+    return (
+        "Success rate in percent over the evaluation episodes of the seeds that all five have, "
+        "95% Wilson interval, ± the standard deviation between seeds; gap closed: (SR − SR_fm) / "
+        "(SR_fm_oracle − SR_fm). " + "; ".join(notes) + ".\n\n" + markdown_table(header, rows)
+    )
+
+
+def write_headline(root: Path) -> None:
+    text = headline(root)
+    if text is not None:
+        (root / HEADLINE).write_text(text)
+
+
 def fill(page: str, root: Path) -> str:
     """The page with every generated region replaced by the section it names (files under
     ``root``)."""
@@ -131,7 +187,7 @@ def fill(page: str, root: Path) -> str:
     def body(m: re.Match) -> str:
         path = root / m.group("file")
         if not path.is_file():
-            raise ValueError(f"{PAGE}: a region names {m.group('file')}, which does not exist")
+            raise ValueError(f"a region names {m.group('file')}, which does not exist")
         text = section(path.read_text(), m.group("section"), m.group("file"))
         head = m.group(0).split("\n", 1)[0]
         return f"{head}\n{text}\n<!-- end table -->"
@@ -159,10 +215,16 @@ def check() -> list[str]:
                 if committed.name != "README.md" and committed.read_text() != built.read_text():
                     name = str(committed.relative_to(ROOT))
                     problems.append(_diff(committed.read_text(), built.read_text(), name))
-        page = (ROOT / PAGE).read_text()
-        built = fill(page, copy)
-        if built != page:
-            problems.append(_diff(page, built, str(PAGE)))
+        write_headline(copy)
+        if (copy / HEADLINE).is_file():
+            committed = (ROOT / HEADLINE).read_text() if (ROOT / HEADLINE).is_file() else ""
+            if committed != (copy / HEADLINE).read_text():
+                problems.append(_diff(committed, (copy / HEADLINE).read_text(), str(HEADLINE)))
+        for name in PAGES:
+            page = (ROOT / name).read_text()
+            built = fill(page, copy)
+            if built != page:
+                problems.append(_diff(page, built, str(name)))
     return problems
 
 
@@ -181,8 +243,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if problems else 0
     for folder in rebuild(ROOT / "results"):
         print(f"rebuilt {folder.relative_to(ROOT)}")
-    (ROOT / PAGE).write_text(fill((ROOT / PAGE).read_text(), ROOT))
-    print(f"filled {PAGE}")
+    write_headline(ROOT)
+    for name in PAGES:
+        (ROOT / name).write_text(fill((ROOT / name).read_text(), ROOT))
+        print(f"filled {name}")
     return 0
 
 
