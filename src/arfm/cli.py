@@ -60,10 +60,13 @@ def _lazy(module: str, prefix: str = "") -> tuple[Callable, Runner]:
 _SUBCOMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Runner]] = {
     "env": ("show versions and accelerators arfm runs on", _env_arguments, _env_run),
     "demo": (
-        "the main job end to end: collect, label, train fm/rwr/arfm/reinbot, evaluate, report",
+        "the main job end to end: collect, label, train fm / fm_oracle / fm_adv / arfm, report",
         *_lazy("arfm.bench.cli", "demo_"),
     ),
-    "train": ("train a flow policy with fm, rwr, arfm or reinbot", *_lazy("arfm.train.cli")),
+    "train": (
+        "train a flow policy with fm, rwr, arfm, a sampler or a baseline",
+        *_lazy("arfm.train.cli"),
+    ),
     "bench": (
         "the paper's experiments: multi-task, perturbation, few-shot, continual, ablation",
         *_lazy("arfm.bench.cli"),
