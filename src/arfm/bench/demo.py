@@ -30,6 +30,7 @@ from arfm.bench.stages import (
     in_job,
     lam_text,
     read_log,
+    say,
     stage_collect,
     stage_eval,
     stage_label,
@@ -58,9 +59,10 @@ def write_report(
         if rows and "train/sampling_temperature" in rows[-1]
     }
 
+    lead = lead_lines(cells)
     lines = [
         "# arfm demo report\n",
-        *lead_lines(cells),
+        *lead,
         f"Suite `{cfg.suite}`, tasks: {', '.join(cfg.tasks) or 'all'}. "
         f"{cfg.episodes_per_task} demonstrations per task from corrupted scripted experts; "
         f"pi0_mini (`{cfg.preset}` preset, **state observation mode**: the 39-dim Meta-World state "
@@ -95,6 +97,9 @@ def write_report(
     ]
     path = root / "report.md"
     atomic_write_text(path, "\n".join(lines))
+    for line in lead[1:]:  # the result, in the terminal too
+        if line:
+            say(line.removeprefix("- ").replace("**", "").strip())
     return path
 
 
