@@ -8,11 +8,21 @@ from arfm.bench.protocols import plan, run_bench
 
 
 def test_the_plan_lists_every_grid_point():
-    cfg = BenchConfig(protocol="ablation", preset="ci", seeds=(0, 1), out="nowhere")
-    names = {a.name for a in ablation.arms()}
+    from arfm.bench.presets import BENCH_PRESETS
+
+    names = {a.name for a in ablation.arms(BENCH_PRESETS["state-lgo"])}  # the default grid
     assert names == {
         "fm", "rwr", *(f"arfm-lam{lam:g}" for lam in (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5)),
         "arfm-auto0.6", "arfm-auto0.8", "arfm-auto0.9", "arfm-M1", "arfm-M5", "arfm-M10", "arfm-M20",
+    }  # fmt: skip
+    assert {a.name for a in ablation.arms(BENCH_PRESETS["state-go4k"])} == {
+        "fm", "rwr", "arfm-lam1", "arfm-lam10", "arfm-lam100", "arfm-auto0.37", "arfm-auto0.8",
+        "arfm-M1", "arfm-M5", "arfm-M20",
+    }  # fmt: skip
+    cfg = BenchConfig(protocol="ablation", preset="ci", seeds=(0, 1), out="nowhere")
+    names = {a.name for a in ablation.arms(cfg.scale)}
+    assert names == {
+        "fm", "rwr", "arfm-lam0.0005", "arfm-lam5", "arfm-auto0.8", "arfm-M1", "arfm-M20",
     }  # fmt: skip
     items = [i["what"] for i in plan(cfg)]
     for name in names:
@@ -24,10 +34,11 @@ def test_the_plan_lists_every_grid_point():
 
 
 def test_an_arm_sets_only_its_own_solver_setting():
+    from arfm.bench.presets import BENCH_PRESETS
     from arfm.bench.stages import PipelineConfig, train_config
 
     base = PipelineConfig(lam=10.0)
-    by_name = {a.name: a for a in ablation.arms()}
+    by_name = {a.name: a for a in ablation.arms(BENCH_PRESETS["state-lgo"])}
 
     def solver(name):
         return train_config(by_name[name].configure(base), "d", "arfm", "o").objective.solver
@@ -39,10 +50,7 @@ def test_an_arm_sets_only_its_own_solver_setting():
 
 @pytest.mark.slow
 @pytest.mark.sim
-def test_a_small_ablation_runs_and_reports(tmp_path, monkeypatch, ci_bench_out):
-    monkeypatch.setattr(ablation, "LAMBDAS", (5e-4, 5.0))
-    monkeypatch.setattr(ablation, "TARGETS", (0.8,))
-    monkeypatch.setattr(ablation, "ITERS", (1, 20))
+def test_a_small_ablation_runs_and_reports(tmp_path, ci_bench_out):
     cfg = BenchConfig(
         protocol="ablation", preset="ci", seeds=(0,), out=str(ci_bench_out("a")), progress=False
     )

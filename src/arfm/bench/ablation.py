@@ -1,9 +1,10 @@
 """`arfm bench --protocol ablation`: ARFM's sensitivity to lambda and to the bisection length M.
 
     arms   fm, rwr                           references (horizontal lines in the plots)
-           arfm at lambda in LAMBDAS         the paper's grid around its 5e-4
-           arfm at lambda = auto, target ESS in TARGETS   (docs/algorithm.md)
-           arfm at M in ITERS                at the preset's lambda
+           arfm at lambda in the preset's ablation_lambdas   (default: the paper's grid around
+                                             its 5e-4)
+           arfm at lambda = auto, target ESS in its ablation_targets   (docs/algorithm.md)
+           arfm at M in its ablation_iters   at the preset's lambda
     noise  sigma in {0, 0.2}
     suite  the bench preset's first suite
 
@@ -28,10 +29,8 @@ from arfm.bench.report import markdown_table, mean_diagnostic, paired_seeds, poo
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
+    from arfm.bench.presets import BenchPreset
 
-LAMBDAS = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
-TARGETS = (0.6, 0.8, 0.9)
-ITERS = (1, 5, 10, 20)
 NOISE = (0.0, 0.2)
 
 
@@ -64,13 +63,20 @@ class Arm(Unit):
         return self.setting(ITERS_FIELD)
 
 
-def arms() -> list[Arm]:
+def arms(preset: BenchPreset) -> list[Arm]:
+    """The references and the preset's grid points."""
     out = [Arm("fm", "fm"), Arm("rwr", "rwr")]
-    out += [Arm(f"arfm-lam{lam:g}", "arfm", ((LAM, lam),), grid="lambda") for lam in LAMBDAS]
     out += [
-        Arm(f"arfm-auto{t:g}", "arfm", ((LAM, "auto"), (TARGET, t)), grid="auto") for t in TARGETS
+        Arm(f"arfm-lam{lam:g}", "arfm", ((LAM, lam),), grid="lambda")
+        for lam in preset.ablation_lambdas
     ]
-    out += [Arm(f"arfm-M{m}", "arfm", ((ITERS_FIELD, m),), grid="iters") for m in ITERS]
+    out += [
+        Arm(f"arfm-auto{t:g}", "arfm", ((LAM, "auto"), (TARGET, t)), grid="auto")
+        for t in preset.ablation_targets
+    ]
+    out += [
+        Arm(f"arfm-M{m}", "arfm", ((ITERS_FIELD, m),), grid="iters") for m in preset.ablation_iters
+    ]
     return out
 
 
@@ -110,10 +116,11 @@ def difference_text(diff: tuple[float, list] | None) -> str:
     return text
 
 
-def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
-    """results: arm -> noise label -> {seed: result}; summaries: arm -> [summary per seed]."""
+def ablation_rows(cfg, grid: list[Arm], results: dict, summaries: dict) -> list[list[str]]:
+    """grid: the arms (:func:`arms`); results: arm -> noise label -> {seed: result}; summaries:
+    arm -> [summary per seed]."""
     rows = []
-    for arm in arms():
+    for arm in grid:
         cells = []
         for sigma in NOISE:
             found = list(results.get(arm.name, {}).get(f"{sigma:g}", {}).values())
@@ -135,7 +142,7 @@ def ablation_rows(cfg, results: dict, summaries: dict) -> list[list[str]]:
     return rows
 
 
-def ablation_table(cfg, results: dict, summaries: dict) -> str:
+def ablation_table(cfg, grid: list[Arm], results: dict, summaries: dict) -> str:
     header = [
         "arm", "setting", *(f"SR σ = {s:g}" for s in NOISE), "Δ vs fm", "alpha*", "ESS/B",
     ]  # fmt: skip
@@ -145,7 +152,7 @@ def ablation_table(cfg, results: dict, summaries: dict) -> str:
         "standard deviation between seeds; Δ vs fm: SR minus fm's, both noise levels pooled, "
         "training seed k against fm's seed k (points; the mean over the seeds both have, each "
         "seed's in parentheses); alpha* and ESS/B: mean over the last 10% of training and over "
-        "seeds.\n\n" + markdown_table(header, ablation_rows(cfg, results, summaries))
+        "seeds.\n\n" + markdown_table(header, ablation_rows(cfg, grid, results, summaries))
     )
 
 
@@ -153,7 +160,9 @@ REFERENCES = (("fm", ":"), ("rwr", "--"))
 """The reference arms and their line styles in every panel."""
 
 
-def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path | None:
+def plot_ablation(
+    path: Path, arms_: list[Arm], results: dict, summaries: dict, grid: str
+) -> Path | None:
     """SR at both noise levels, alpha* and ESS/B against lambda (log axis) or M; fm and rwr as
     horizontal lines. The auto targets are in the table only (they have no lambda to plot at)."""
     import matplotlib
@@ -161,7 +170,7 @@ def plot_ablation(path: Path, results: dict, summaries: dict, grid: str) -> Path
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    points = [a for a in arms() if a.grid == grid]
+    points = [a for a in arms_ if a.grid == grid]
     x_of = (lambda a: a.lam) if grid == "lambda" else (lambda a: a.iters)
     if not any(results.get(a.name) for a in points):
         return None
@@ -224,7 +233,7 @@ class Ablation(FirstSuiteProtocol):
     def units(self, cfg: BenchConfig) -> list[Entry]:
         # --methods keeps the arms of those methods (two processes can share the arms of one
         # run by disjoint --methods)
-        return entries(arms(), cfg.methods)
+        return entries(arms(cfg.scale), cfg.methods)
 
     def tables(self, cfg: BenchConfig, results: dict) -> str:
         """The ablation's table and plots, for its one suite."""
@@ -234,10 +243,12 @@ class Ablation(FirstSuiteProtocol):
         base = protocols.pipeline_config(cfg, suite, cfg.seeds[0])
         lines = [
             protocols.head(cfg) + f"Suite {suite}.\n\n",
-            ablation_table(base, results[suite], summaries),
+            ablation_table(base, arms(cfg.scale), results[suite], summaries),
         ]
         for grid in ("lambda", "iters"):
-            path = plot_ablation(root / f"ablation_{grid}.png", results[suite], summaries, grid)
+            path = plot_ablation(
+                root / f"ablation_{grid}.png", arms(cfg.scale), results[suite], summaries, grid
+            )
             if path is not None:
                 lines.append(f"\n![{grid}]({path.name})\n")
         return "\n".join(lines)

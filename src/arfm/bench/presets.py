@@ -69,6 +69,12 @@ class BenchPreset:
     """Demonstrations per task of the few-shot protocol."""
     continual: tuple[str, ...] = ("L30>L15+G15", "L20>L10+G10", "L10>L5+G5>L2+G2+O2")
     """Stage sequences of the continual protocol (the paper's three)."""
+    ablation_lambdas: tuple[float, ...] = (5e-5, 5e-4, 5e-3, 5e-2, 5e-1, 5.0)
+    """The ablation's lambda grid (default: the paper's, decades around its 5e-4)."""
+    ablation_targets: tuple[float, ...] = (0.6, 0.8, 0.9)
+    """The ablation's lam-auto target ESS fractions."""
+    ablation_iters: tuple[int, ...] = (1, 5, 10, 20)
+    """The ablation's bisection lengths M (at the preset's lambda)."""
     not_the_setting: str = ""
     """Why the preset trains or evaluates otherwise than the bench setting (BENCH_STEPS steps of
     the `bench` training preset, BENCH_N_ACTION_STEPS actions per chunk); empty: it uses it."""
@@ -94,6 +100,9 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         fewshot_suite="tiny",
         fewshot_k=(1, 2),
         continual=("G2>G1+O1",),
+        ablation_lambdas=(5e-4, 5.0),
+        ablation_targets=(0.8,),
+        ablation_iters=(1, 20),
         suite_tasks={"goal": ("door-unlock-v3",), "object": ("coffee-push-v3",)},
         not_the_setting="tests: seconds, not success",
     ),
@@ -123,6 +132,15 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         lam=BENCH_LAM,
         eval_episodes_per_task=20,
         n_action_steps=BENCH_N_ACTION_STEPS,
+        fewshot_suite="goal",  # long is at the floor at this scale (docs/results.md)
+        continual=("G20>G10+O10",),  # the paper's L20>L10+G10 one suite along
+        # the ablation where the bench setting makes it informative (docs/benchmark.md,
+        # "Bench presets"): a decade either side of BENCH_LAM (below 5e-3 alpha* sits at its
+        # floor and arfm is fm, measured), auto at the calibration's and the default target,
+        # and M from one bisection step (which cost 18 points) to the default 20
+        ablation_lambdas=(1.0, BENCH_LAM, 100.0),
+        ablation_targets=(0.37, 0.8),
+        ablation_iters=(1, 5, 20),
     ),
     # state-go4k's data and evaluation at 8000 steps and 10 actions per chunk: the setting of the
     # comparison in results/bench and results/bench-e, chosen before the weighted methods' and
