@@ -37,12 +37,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+from arfm.bench.presets import RECIPE
+
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = (Path("docs/results.md"), Path("README.md"))
 HEADLINE = Path("results/headline.md")
 HEADLINE_SOURCES = {"goal": "results/sampling-goal", "object": "results/sampling-object"}
 """The sampling protocol's run per suite at the bench setting: every method of the headline."""
-HEADLINE_METHODS = ("fm_adv", "arfm", "rwr", "fm", "fm_oracle")
+HEADLINE_METHODS = (RECIPE, "arfm", "rwr", "fm", "fm_oracle")
 """The recommended recipe, arfm, rwr, fm and the oracle reference."""
 REGION = re.compile(
     r"^<!-- table: (?P<file>\S+?)(?: § (?P<section>.+?))? -->\n(?P<body>.*?)^<!-- end table -->$",

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from arfm import config as cfg_io
 from arfm.bench.parallel import Task, job_count, run_tasks
-from arfm.bench.presets import DEMO_RECIPE
+from arfm.bench.presets import RECIPE
 from arfm.bench.report import (
     Cell,
     grid_table,
@@ -105,7 +105,7 @@ def write_report(
 
 def lead_lines(cells: dict[str, dict[str, Cell]], base: str = "fm") -> list[str]:
     """The report's first lines: every method's success rate pooled over tasks and noise levels
-    against ``base``'s, the difference with its Newcombe interval, and whether DEMO_RECIPE's and
+    against ``base``'s, the difference with its Newcombe interval, and whether RECIPE's and
     ``base``'s Wilson intervals are apart (nothing without ``base``)."""
     if base not in cells:
         return []
@@ -126,8 +126,8 @@ def lead_lines(cells: dict[str, dict[str, Cell]], base: str = "fm") -> list[str]
         *rows,
         "",
     ]
-    if DEMO_RECIPE in pooled:
-        lines.append(_verdict(DEMO_RECIPE, pooled[DEMO_RECIPE], base, ref) + "\n")
+    if RECIPE in pooled:
+        lines.append(_verdict(RECIPE, pooled[RECIPE], base, ref) + "\n")
     return lines
 
 

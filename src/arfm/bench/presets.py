@@ -30,8 +30,10 @@ the oracle's lead alone, which does not look at any reinforced method: a task th
 solves, or none, cannot show what the advantages add (docs/benchmark.md)."""
 DEMO_METHODS: tuple[str, ...] = ("fm", "fm_oracle", "fm_adv", "arfm")
 """`arfm demo`'s methods: plain flow matching, the oracle reference, the recipe and ARFM."""
-DEMO_RECIPE = "fm_adv"
-"""The method whose difference from fm the demo's report leads with."""
+RECIPE = "fm_adv"
+"""The recipe the measurements recommend (advantage sampling at a temperature chosen from the
+data, docs/results.md): the demo's report leads with its difference from fm, the README's
+headline table (tools/results_page.py) with its row."""
 DEMO_STEPS = BENCH_STEPS // 2
 """`arfm demo`'s training length: on half of the suite's tasks, half of BENCH_STEPS gives every
 task as many training samples as the bench setting does."""
