@@ -81,7 +81,7 @@ def rebuild_command(folder: Path) -> list[str] | None:
         settings = json.loads((folder / "curve.json").read_text())["settings"]
         argv = [sys.executable, str(ROOT / "benchmarks" / "learning_curve.py")]
         for name, value in settings.items():
-            if name in ("out", "results") or value in (None, [], False):
+            if name in ("out", "results", "report_only") or value in (None, [], False):
                 continue
             if value is True:
                 argv.append(f"--{name}")
