@@ -72,7 +72,7 @@ def write_report(
         "Success rate in percent, 95% Wilson interval in brackets.\n",
         grid_table(cells, noises, column_label=noise_label, average="mean over σ"),
         "Per task, pooled over σ:\n",
-        grid_table(_per_task(evals), _tasks(evals)),
+        grid_table(_per_task(evals, tasks := _tasks(evals)), tasks),
         "Methods: " + "; ".join(f"**{m}** — {METHODS[m].summary}" for m in evals) + ".\n",
         f"ARFM used λ = {lam_text(cfg)}. λ has units (loss² per unit of advantage); with the paper's "
         "5e-4 and these per-sample losses alpha* would sit at its floor and ARFM would be plain "
@@ -158,7 +158,7 @@ def _tasks(evals: dict) -> list[str]:
     return list(dict.fromkeys(found))
 
 
-def _per_task(evals: dict) -> dict[str, dict[str, Cell]]:
+def _per_task(evals: dict, tasks: list[str]) -> dict[str, dict[str, Cell]]:
     """method -> task -> the task's episodes pooled over the noise levels."""
     return {
         m: {
@@ -167,7 +167,7 @@ def _per_task(evals: dict) -> dict[str, dict[str, Cell]]:
                 for r in by_noise.values()
                 if t in r["eval/tasks"]
             )
-            for t in _tasks(evals)
+            for t in tasks
         }
         for m, by_noise in evals.items()
     }
