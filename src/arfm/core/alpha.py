@@ -238,12 +238,12 @@ def solve_alpha_full(
 def solve_alpha(
     advantages: torch.Tensor,
     losses: torch.Tensor,
-    lam: float = 5e-4,
-    alpha_min: float = 0.01,
-    alpha_max: float = 5.0,
-    iters: int = 20,
-    tol: float = 1e-5,
-    paper_literal_range: bool = False,
+    lam: float = AlphaSolverConfig.lam,
+    alpha_min: float = AlphaSolverConfig.alpha_min,
+    alpha_max: float = AlphaSolverConfig.alpha_max,
+    iters: int = AlphaSolverConfig.iters,
+    tol: float = AlphaSolverConfig.tol,
+    paper_literal_range: bool = AlphaSolverConfig.paper_literal_range,
     *,
     check_finite: bool = True,
 ) -> torch.Tensor:
