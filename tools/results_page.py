@@ -136,10 +136,18 @@ def section(text: str, heading: str | None, where: str) -> str:
 def headline(root: Path) -> str | None:
     """The README's headline table from the HEADLINE_SOURCES folders under ``root``: each
     method's SR per suite, pooled over the run's noise levels and the seeds that every method
-    has at all of them, and the fraction of the oracle gap it closes (None: no source folder)."""
-    from arfm.bench.report import markdown_table, method_label, pool_seeds
+    has at all of them, its difference from fm with the seed bootstrap's interval, and the
+    fraction of the oracle gap it closes (None: no source folder)."""
+    from arfm.bench.report import (
+        difference,
+        interval_points,
+        markdown_table,
+        method_label,
+        points,
+        pool_seeds,
+    )
 
-    cells, notes = {}, []
+    results, seeds_of, notes = {}, {}, []
     for suite, folder in HEADLINE_SOURCES.items():
         evals = root / folder / "eval" / suite
         files = {  # method -> seed -> its evaluation files, one per noise level
@@ -153,26 +161,41 @@ def headline(root: Path) -> str | None:
         ]  # fmt: skip
         if not seeds:
             continue
-        cells[suite] = {
-            m: pool_seeds([[json.loads(p.read_text()) for p in files[m][s]] for s in seeds])
+        seeds_of[suite] = seeds
+        results[suite] = {  # method -> noise file -> {seed: result}
+            m: {n: {s: json.loads((evals / m / s / n).read_text()) for s in seeds} for n in noises}
             for m in HEADLINE_METHODS
         }
         sigmas = ", ".join(sorted(n.removeprefix("noise").removesuffix(".json") for n in noises))
         notes.append(f"{suite}: {len(seeds)} seed(s), σ ∈ {{{sigmas}}} (`{folder}`)")
-    if not cells:
+    if not results:
         return None
-    header = ["method"] + [f"{suite} {what}" for suite in cells for what in ("SR", "gap closed")]
+    header = ["method"]
+    header += [f"{suite} {what}" for suite in results for what in ("SR", "− fm", "gap closed")]
     rows = []
     for m in HEADLINE_METHODS:
         row = [method_label(m) + (" (recipe)" if m == HEADLINE_METHODS[0] else "")]
-        for by in cells.values():
-            lo, hi, cell = by["fm"].sr, by["fm_oracle"].sr, by[m]
-            row += [cell.text(), f"{(cell.sr - lo) / (hi - lo):+.2f}" if hi > lo else "–"]
+        for suite, by in results.items():
+            cells = {
+                x: pool_seeds([[by[x][n][s] for n in sorted(by[x])] for s in seeds_of[suite]])
+                for x in (m, "fm", "fm_oracle")
+            }
+            lo, hi, cell = cells["fm"].sr, cells["fm_oracle"].sr, cells[m]
+            d = None if m == "fm" else difference(results, [suite], m, "fm", sorted(by[m]))
+            row += [
+                cell.text(),
+                "–" if d is None else f"{points(d.point)} {interval_points(d.bootstrap)}",
+                f"{(cell.sr - lo) / (hi - lo):+.2f}" if hi > lo else "–",
+            ]
         rows.append(row)
     return (
         "Success rate in percent over the evaluation episodes of the seeds that all five have, "
-        "95% Wilson interval, ± the standard deviation between seeds; gap closed: (SR − SR_fm) / "
-        "(SR_fm_oracle − SR_fm). " + "; ".join(notes) + ".\n\n" + markdown_table(header, rows)
+        "95% Wilson interval, ± the standard deviation between seeds; − fm: the difference from "
+        "fm in points with the 95% interval of a bootstrap over training seeds (seed k of both "
+        "paired) and their episodes; gap closed: (SR − SR_fm) / (SR_fm_oracle − SR_fm). "
+        + "; ".join(notes)
+        + ".\n\n"
+        + markdown_table(header, rows)
     )
 
 

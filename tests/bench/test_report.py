@@ -98,7 +98,8 @@ def test_a_malformed_evaluation_file_is_named_by_the_tables(tmp_path):
 
 
 def test_the_difference_table_pools_suites_and_pairs_the_seeds_both_methods_have():
-    from arfm.bench.multitask import comparisons, difference_table
+    from arfm.bench.multitask import comparisons
+    from arfm.bench.report import difference_table
     from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference
 
     assert comparisons(("fm", "rwr", "arfm")) == [("rwr", "fm"), ("arfm", "fm"), ("arfm", "rwr")]
@@ -107,7 +108,9 @@ def test_the_difference_table_pools_suites_and_pairs_the_seeds_both_methods_have
         "goal": {"fm": {"0": {0: _sr(2), 1: _sr(4)}}, "arfm": {"0": {0: _sr(5), 1: _sr(6), 2: _sr(9)}}},
         "object": {"fm": {"0": {0: _sr(1), 1: _sr(3)}}, "arfm": {"0": {0: _sr(4), 1: _sr(4), 2: _sr(9)}}},
     }  # fmt: skip
-    text = difference_table(results, ["goal", "object"], ("fm", "arfm"), {"σ = 0": ["0"]})
+    text = difference_table(
+        results, ["goal", "object"], comparisons(("fm", "arfm")), {"σ = 0": ["0"]}
+    )
     row = next(line for line in text.splitlines() if line.startswith("| σ = 0 | arfm − fm"))
     # seeds 0, 1 over both suites: arfm 19/40, fm 10/40
     low, high = newcombe_interval(19, 40, 10, 40)

@@ -121,6 +121,45 @@ def test_the_table_gives_the_gap_each_arm_closes():
     assert row.endswith("| +0.50 | – | – | 0.4 |")
 
 
+def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questions():
+    names = [d.name for d in sampling.draws()]
+    pairs = sampling.comparisons(names)
+    assert pairs[: len(names) - 1] == [(n, "fm") for n in names if n != "fm"]
+    assert pairs[len(names) - 1 :] == [
+        ("fm_adv", "arfm"), ("fm_adv", "fm-sample-episode-T0.5"), ("arfm_adv", "fm_adv"),
+        ("recap", "fm_adv"), ("arfm", "rwr"),
+    ]  # fmt: skip
+    # arms that did not run are in no pair; without fm only the questions remain
+    assert sampling.comparisons(["fm_adv", "arfm", "rwr"]) == [("fm_adv", "arfm"), ("arfm", "rwr")]
+
+
+def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tmp_path):
+    from arfm.bench.report import seed_cells
+    from arfm.eval.metrics import seed_bootstrap_difference
+
+    cfg = BenchConfig(
+        protocol="sampling", preset="ci", seeds=(0, 1), out=str(tmp_path),
+        methods=("fm", "fm_adv"),
+    )  # fmt: skip
+    results = {
+        "tiny": {
+            "fm": {"0": {0: _result([1, 0, 0, 0]), 1: _result([0, 0, 0, 0])},
+                   "0.2": {0: _result([0, 0, 0, 0]), 1: _result([1, 0, 0, 0])}},
+            "fm_adv": {"0": {0: _result([1, 1, 1, 0]), 1: _result([1, 1, 0, 0])},
+                       "0.2": {0: _result([1, 1, 0, 0]), 1: _result([1, 1, 1, 1])}},
+        }
+    }  # fmt: skip
+    text = sampling.Sampling().tables(cfg, results)
+    row = next(r for r in text.splitlines() if r.startswith("| σ ∈ {0, 0.2} | fm_adv − fm |"))
+    a = seed_cells(results, ["tiny"], "fm_adv", ["0", "0.2"], [0, 1])
+    b = seed_cells(results, ["tiny"], "fm", ["0", "0.2"], [0, 1])
+    assert (a, b) == ([(5, 8), (6, 8)], [(1, 8), (1, 8)])
+    _, low, high = seed_bootstrap_difference(a, b)
+    # (11 - 2) / 16 = +56.2 points, with the paired seed bootstrap over the two seeds
+    assert row.startswith("| σ ∈ {0, 0.2} | fm_adv − fm | +56.2 |")
+    assert row.endswith(f"| [{100 * low:+.1f}, {100 * high:+.1f}] | 2 |")
+
+
 @pytest.mark.slow
 @pytest.mark.sim
 def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeypatch, ci_bench_out):

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 from arfm.bench import protocols
 from arfm.bench.protocol import Protocol
 from arfm.bench.report import (
+    difference_table,
     grid_table,
     markdown_table,
     method_label,
@@ -29,7 +30,6 @@ from arfm.bench.report import (
     pool,
     pool_seeds,
 )
-from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
@@ -97,7 +97,7 @@ def suite_tables(cfg: BenchConfig, results: dict, noisy: list[str]) -> str:
         gaps[f"σ ∈ {{{levels}}}"] = gap_closed(results, suites, cfg.methods, noisy)
     parts.append(gap_table(gaps))
     settings = {"σ = 0": ["0"], **({f"σ ∈ {{{', '.join(noisy)}}}": noisy} if noisy else {})}
-    parts.append(difference_table(results, suites, cfg.methods, settings))
+    parts.append(difference_table(results, suites, comparisons(cfg.methods), settings))
     for s in suites if noisy else ():
         per = {
             m: {n: pool(list(results[s][m][n].values())) for n in ["0", *noisy]}
@@ -115,57 +115,6 @@ def comparisons(methods: tuple[str, ...]) -> list[tuple[str, str]]:
     filter too), and arfm against rwr (adaptive against fixed alpha) when both ran."""
     pairs = [(m, "fm") for m in methods if m != "fm"] if "fm" in methods else []
     return pairs + ([("arfm", "rwr")] if {"arfm", "rwr"} <= set(methods) else [])
-
-
-def seed_cells(results: dict, suites: list[str], method: str, noises: list[str], seeds) -> list:
-    """(successes, episodes) per training seed, pooled over ``suites`` and ``noises``."""
-    cells = []
-    for k in seeds:
-        cell = pool([results[s][method][n][k] for s in suites for n in noises])
-        cells.append((cell.successes, cell.n))
-    return cells
-
-
-def difference_table(results: dict, suites: list[str], methods, settings: dict) -> str:
-    """Differences of SR between methods over all suites, with two 95% intervals: Newcombe's
-    (episodes independent) and a bootstrap over training seeds and their episodes (seed k of
-    both methods paired), which also carries the spread between seeds."""
-    rows = []
-    for setting, noises in settings.items():
-        for m, ref in comparisons(tuple(methods)):
-            seeds = sorted(
-                set.intersection(
-                    *(set(paired_seeds(results[s][x], noises)) for s in suites for x in (m, ref))
-                )
-            )
-            if not seeds:
-                continue
-            a, b = (seed_cells(results, suites, x, noises, seeds) for x in (m, ref))
-            (ka, na), (kb, nb) = (tuple(map(sum, zip(*c, strict=True))) for c in (a, b))
-            low, high = newcombe_interval(ka, na, kb, nb)
-            point, b_low, b_high = seed_bootstrap_difference(a, b)
-            rows.append([
-                setting, f"{method_label(m)} − {method_label(ref)}", _pt(point),
-                f"[{_pt(low)}, {_pt(high)}]", f"[{_pt(b_low)}, {_pt(b_high)}]", str(len(seeds)),
-            ])  # fmt: skip
-    if not rows:
-        return ""
-    return (
-        f"\n## Differences over all suites ({', '.join(suites)})\n\nSR of the first method minus "
-        "the second's in points, episodes of all suites and seeds pooled. Newcombe: the 95% "
-        "interval that treats episodes as independent; seed bootstrap: the 95% percentile "
-        "interval of a bootstrap over training seeds (seed k of both paired) and their episodes, "
-        "which carries the spread between seeds (arfm.eval.metrics); with 3 seeds it still "
-        "understates that spread (3 seeds give 10 distinct draws; a percentile bootstrap over "
-        "n clusters shrinks their variance by (n - 1) / n).\n\n"
-        + markdown_table(
-            ["noise", "difference", "points", "Newcombe", "seed bootstrap", "seeds"], rows
-        )
-    )
-
-
-def _pt(x: float) -> str:
-    return f"{100 * x:+.1f}"
 
 
 def plot_noise(root: Path, results: dict) -> None:

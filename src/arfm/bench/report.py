@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from arfm.eval.metrics import wilson_interval
+from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference, wilson_interval
 
 
 @dataclass(frozen=True)
@@ -105,6 +105,97 @@ def pool_seeds(per_seed: Sequence[Sequence[Mapping]]) -> Cell:
         sum(c.successes for c in cells),
         sum(c.n for c in cells),
         tuple(c.sr for c in cells),
+    )
+
+
+def seed_cells(
+    results: dict, suites: Sequence[str], method: str, noises: Sequence[str], seeds
+) -> list:
+    """(successes, episodes) per training seed of ``method``, pooled over ``suites`` and
+    ``noises`` (results: suite -> method -> noise label -> {seed: result})."""
+    cells = []
+    for k in seeds:
+        cell = pool([results[s][method][n][k] for s in suites for n in noises])
+        cells.append((cell.successes, cell.n))
+    return cells
+
+
+@dataclass(frozen=True)
+class Difference:
+    """SR of one method minus a reference's over the seeds both have, with two 95% intervals:
+    Newcombe's (episodes independent) and the seed bootstrap's (training seeds, paired, and
+    their episodes: arfm.eval.metrics.seed_bootstrap_difference)."""
+
+    point: float
+    newcombe: tuple[float, float]
+    bootstrap: tuple[float, float]
+    seeds: int
+
+
+def difference(
+    results: dict, suites: Sequence[str], method: str, reference: str, noises: Sequence[str]
+) -> Difference | None:
+    """``method`` − ``reference`` pooled over ``suites`` and ``noises``, seed k of both paired,
+    over the seeds both have at every noise level and suite (None: no such seed)."""
+    seeds = sorted(
+        set.intersection(
+            *(
+                set(paired_seeds(results[s].get(x, {}), list(noises)))
+                for s in suites
+                for x in (method, reference)
+            )
+        )
+    )
+    if not seeds:
+        return None
+    a, b = (seed_cells(results, suites, x, noises, seeds) for x in (method, reference))
+    (ka, na), (kb, nb) = (tuple(map(sum, zip(*c, strict=True))) for c in (a, b))
+    point, low, high = seed_bootstrap_difference(a, b)
+    return Difference(point, newcombe_interval(ka, na, kb, nb), (low, high), len(seeds))
+
+
+def points(x: float) -> str:
+    """A difference of SRs in signed percentage points: +12.5."""
+    return f"{100 * x:+.1f}"
+
+
+def interval_points(bounds: tuple[float, float]) -> str:
+    return f"[{points(bounds[0])}, {points(bounds[1])}]"
+
+
+def difference_table(
+    results: dict,
+    suites: Sequence[str],
+    pairs: Sequence[tuple[str, str]],
+    settings: Mapping[str, Sequence[str]],
+    heading: str | None = None,
+) -> str:
+    """A section of :class:`Difference` rows: every (method, reference) of ``pairs`` at every
+    noise setting (label -> noise labels pooled); empty where no pair has a common seed."""
+    rows = []
+    for setting, noises in settings.items():
+        for m, ref in pairs:
+            d = difference(results, suites, m, ref, noises)
+            if d is None:
+                continue
+            rows.append([
+                setting, f"{method_label(m)} − {method_label(ref)}", points(d.point),
+                interval_points(d.newcombe), interval_points(d.bootstrap), str(d.seeds),
+            ])  # fmt: skip
+    if not rows:
+        return ""
+    heading = heading or f"Differences over all suites ({', '.join(suites)})"
+    return (
+        f"\n## {heading}\n\nSR of the first method minus "
+        "the second's in points, episodes of all suites and seeds pooled. Newcombe: the 95% "
+        "interval that treats episodes as independent; seed bootstrap: the 95% percentile "
+        "interval of a bootstrap over training seeds (seed k of both paired) and their episodes, "
+        "which carries the spread between seeds (arfm.eval.metrics); with 3 seeds it still "
+        "understates that spread (3 seeds give 10 distinct draws; a percentile bootstrap over "
+        "n clusters shrinks their variance by (n - 1) / n).\n\n"
+        + markdown_table(
+            ["noise", "difference", "points", "Newcombe", "seed bootstrap", "seeds"], rows
+        )
     )
 
 

@@ -31,7 +31,13 @@ from typing import TYPE_CHECKING
 
 from arfm.bench import protocols
 from arfm.bench.protocol import Entry, FirstSuiteProtocol, Unit, entries
-from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool
+from arfm.bench.report import (
+    difference_table,
+    markdown_table,
+    mean_diagnostic,
+    method_label,
+    pool,
+)
 from arfm.objectives.registry import get_method
 
 if TYPE_CHECKING:
@@ -73,6 +79,21 @@ def draws() -> list[Draw]:
         out.append(Draw(f"fm-sample-episode-T{t:g}", "fm", sampler))
     out += [Draw(m, m) for m in ("fm_adv", "arfm_adv", "recap")]
     return out
+
+
+def comparisons(names: list[str]) -> list[tuple[str, str]]:
+    """(arm, reference) pairs of the differences table, among the arms that ran: every arm
+    against fm; then the questions the protocol asks of the signal: the sampler against the
+    batch weights (fm_adv − arfm), the data's temperature against the hand-picked one (fm_adv −
+    T 0.5), both places against the sampler alone (arfm_adv − fm_adv), conditioning against
+    sampling (recap − fm_adv) and ARFM's adaptive alpha against RWR's fixed one (arfm − rwr)."""
+    ran = set(names)
+    pairs = [(n, "fm") for n in names if n != "fm"] if "fm" in ran else []
+    questions = [
+        ("fm_adv", "arfm"), ("fm_adv", "fm-sample-episode-T0.5"), ("arfm_adv", "fm_adv"),
+        ("recap", "fm_adv"), ("arfm", "rwr"),
+    ]  # fmt: skip
+    return pairs + [q for q in questions if set(q) <= ran]
 
 
 def _sr(results: dict, name: str, sigma: float) -> float | None:
@@ -158,6 +179,11 @@ class Sampling(FirstSuiteProtocol):
         suite = cfg.suites[0]
         text = protocols.head(cfg) + f"Suite {suite}.\n\n"
         text += sampling_table(results[suite], protocols.run_summaries(cfg, suite))
+        ran = [d.name for d in draws() if any(results[suite].get(d.name, {}).values())]
+        both = {f"σ ∈ {{{', '.join(f'{s:g}' for s in NOISE)}}}": [f"{s:g}" for s in NOISE]}
+        text += difference_table(
+            results, [suite], comparisons(ran), both, heading=f"Differences between arms ({suite})"
+        )
         path = plot_sampling(Path(cfg.out) / "sampling.png", results[suite])
         if path is not None:
             text += f"\n\n![SR per arm]({path.name})\n"
