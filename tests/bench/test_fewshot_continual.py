@@ -239,7 +239,14 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     first = json.loads((stage / "stage1" / "train_config.json").read_text())
     assert training_suite(cfg_io.from_dict(TrainConfig, first)) == ("goal", ("door-unlock-v3",))
     evaluated = out / "eval" / "continual" / "G2_G1+O1" / "fm" / "seed0"
-    assert sorted(p.name for p in (evaluated / "stage2").iterdir()) == ["goal.json", "object.json"]
+    stage_files = ["goal.json", "object.json", "train_summary.json"]
+    assert sorted(p.name for p in (evaluated / "stage2").iterdir()) == stage_files
+    # each stage's training summary records its steps, their time and the machine, which the
+    # report counts: 2 methods x 2 stages; 2 x (1 + 2) evaluations
+    summary = json.loads((evaluated / "stage2" / "train_summary.json").read_text())
+    assert summary["steps"] == 6 and summary["train_seconds"] > 0 and summary["machine"]["cores"]
+    assert "## How this was run" in text and "4 trainings of 6 steps" in text
+    assert "6 evaluations" in text
     # A second invocation finds everything done and trains nothing.
     before = load_file(str(resolve_checkpoint(stage / "stage2") / "model.safetensors"))
     run_bench(cfg)
@@ -257,4 +264,4 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     assert stage1.stat().st_mtime_ns == mark
     again = load_file(str(resolve_checkpoint(stage / "stage2") / "model.safetensors"))
     assert all((before[k] == again[k]).all() for k in before)
-    assert sorted(p.name for p in (evaluated / "stage2").iterdir()) == ["goal.json", "object.json"]
+    assert sorted(p.name for p in (evaluated / "stage2").iterdir()) == stage_files

@@ -182,5 +182,12 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
     log = tmp_path / "s" / "runs" / "tiny" / "fm-sample-episode-T1" / "seed0" / "train_log.jsonl"
     rows = [json.loads(line) for line in log.read_text().splitlines()]
     assert all(0 < r["train/sampled_frac"] < 1 for r in rows)
+    # the units' summaries record their step time and machine, which the report counts
+    summary = json.loads(
+        (tmp_path / "s" / "eval" / "tiny" / "fm" / "seed0" / "train_summary.json").read_text()
+    )
+    assert summary["train_seconds"] > 0 and summary["machine"]["cores"] >= 1
+    assert f"{len(sampling.draws())} trainings of 6 steps" in text
+    assert "Machine: " in text and "not recorded" not in text
     uniform = tmp_path / "s" / "runs" / "tiny" / "fm" / "seed0" / "train_log.jsonl"
     assert "train/sampled_frac" not in json.loads(uniform.read_text().splitlines()[0])

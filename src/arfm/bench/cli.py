@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 from arfm import config as cfg_io
 from arfm.bench import protocols
@@ -51,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
             return 0
         report = action.report_only
         if report:
+            if not (Path(cfg.out) / "eval").is_dir():
+                raise FileNotFoundError(
+                    f"--report_only: {cfg.out} holds no bench evaluations (no {cfg.out}/eval); "
+                    "give the --out of a bench run, or its results/ copy"
+                )
             protocols.check_run_lengths(cfg)
         path = protocols.write_tables(cfg, None) if report else protocols.run_bench(cfg)
     except (ValueError, FileNotFoundError, RuntimeError) as err:

@@ -157,6 +157,10 @@ def eval_path(root: Path, sequence: str, method: str, seed: int, i: int, suite: 
     return layout.stage_eval_path(root, folder(sequence), method, seed, i, suite)
 
 
+def summary_path(root: Path, sequence: str, method: str, seed: int, i: int) -> Path:
+    return layout.stage_summary_path(root, folder(sequence), method, seed, i)
+
+
 # ----------------------------------------------------------------------------- work
 @dataclass(frozen=True)
 class Spec:
@@ -324,6 +328,7 @@ def run_chain(spec: Spec, jobs: int, seq: str, method: str, seed: int, paths: li
             run_ = run_dir(spec.root, seq, method, seed, i)
             cfg = stages.in_job(stage_config(spec, stage, seed, init), jobs)
             stages.stage_train(cfg, stage_data(spec.root, stage), method, run_)
+            protocols.summarise_run(run_, summary_path(spec.root, seq, method, seed, i), True)
             init = str(run_)
             for suite, path in paths[i].items():
                 if path.is_file():
@@ -582,6 +587,21 @@ class Continual(Protocol):
 
     def run(self, cfg: BenchConfig) -> None:
         run(self.spec(cfg), cfg.jobs)
+
+    def recorded(self, cfg: BenchConfig) -> tuple[list[Path], list[Path]]:
+        """Every chain's stage summaries and stage evaluations that exist."""
+        spec = self.spec(cfg)
+        summaries, evaluations = [], []
+        for seq in spec.sequences:
+            stages_ = parse_sequence(seq)
+            for method in spec.methods:
+                for seed in spec.seeds:
+                    for i in range(len(stages_)):
+                        summaries.append(summary_path(spec.root, seq, method, seed, i))
+                        evaluations += [
+                            eval_path(spec.root, seq, method, seed, i, s) for s in seen(stages_, i)
+                        ]
+        return [p for p in summaries if p.is_file()], [p for p in evaluations if p.is_file()]
 
     def report(self, cfg: BenchConfig) -> Report:
         """The continual tables and plots, what is missing, the pooled SRs."""

@@ -8,6 +8,7 @@
     eval/SUITE/NAME/seedK/train_summary.json       its training summary
     runs/continual/SEQUENCE/METHOD/seedK/stageI/   continual: stage I of a chain
     eval/continual/SEQUENCE/METHOD/seedK/stageI/SUITE.json   its evaluation on one suite
+    eval/continual/SEQUENCE/METHOD/seedK/stageI/train_summary.json   its training summary
 
 Every file a stage leaves marks it done, so a re-run does only what is missing; the tables are
 rebuilt from the ``eval/`` files alone (``--report_only``, e.g. on a ``results/`` copy).
@@ -61,3 +62,9 @@ def stage_eval_path(root: Path, sequence: str, method: str, seed: int, i: int, s
     """The evaluation of stage ``i`` (from 0) of a chain on one suite."""
     chain = chains_eval_dir(root) / sequence / method / f"seed{seed}"
     return chain / f"stage{i + 1}" / f"{suite}.json"
+
+
+def stage_summary_path(root: Path, sequence: str, method: str, seed: int, i: int) -> Path:
+    """The training summary of stage ``i`` (from 0) of a chain."""
+    chain = chains_eval_dir(root) / sequence / method / f"seed{seed}"
+    return chain / f"stage{i + 1}" / "train_summary.json"

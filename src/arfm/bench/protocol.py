@@ -5,7 +5,7 @@ per suite and seed), the demonstrations its datasets need and its report. By def
 is the bench's unit work (:mod:`arfm.bench.protocols`): every unit trained once per (suite,
 seed) and evaluated at every noise level, resumable per file (:mod:`arfm.bench.layout`). A
 protocol whose work is something else (continual's stage sequences) overrides the work hooks
-wholesale: ``plan``, ``check``, ``check_run_lengths``, ``run`` and ``report``.
+wholesale: ``plan``, ``check``, ``check_run_lengths``, ``run``, ``recorded`` and ``report``.
 
 Each protocol is one module and one entry of :data:`arfm.bench.registry.PROTOCOLS`
 (docs/design.md, "How to add a protocol").
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from arfm.bench import protocols
@@ -139,6 +140,11 @@ class Protocol:
     def run(self, cfg: BenchConfig) -> None:
         """Collect, label, train and evaluate what is missing."""
         protocols.run_units(cfg)
+
+    def recorded(self, cfg: BenchConfig) -> tuple[list[Path], list[Path]]:
+        """The training summaries and evaluation JSONs of the run's units that exist (what its
+        report's "How this was run" counts)."""
+        return protocols.unit_records(cfg)
 
     def report(self, cfg: BenchConfig) -> Report:
         results = protocols.load_results(cfg)

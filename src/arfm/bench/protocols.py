@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm import config as cfg_io
-from arfm.bench import layout, stages
+from arfm.bench import layout, provenance, stages
 from arfm.bench.parallel import Task, job_count, run_tasks
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool, read_seeds
 from arfm.data.episodes import COLLECTION_FILE
@@ -75,6 +75,7 @@ def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
             f"\n**Partial run**: evaluations missing for {len(report.missing)} unit(s); their "
             "cells pool the seeds that have one: " + "; ".join(report.missing) + ".\n"
         )
+    text += provenance.section(cfg, report.pooled, *cfg.definition.recorded(cfg))
     if seconds is not None:
         text += f"\nWall time of this invocation: {seconds / 60:.1f} min.\n"
     atomic_write_text(root / "tables.md", text)
@@ -259,7 +260,7 @@ def run_unit(
     benches sharing an --out from doing it twice)."""
     with OutputLock(next(iter(paths.values())).parent, "arfm bench (evaluation)"):
         stages.stage_train(dc, data, method, run)
-        summarise_run(run, summary)
+        summarise_run(run, summary, machine=True)
         stages.evaluate_run(dc, run, paths)
 
 
@@ -272,22 +273,30 @@ SUMMARY_KEYS = (
 )
 
 
-def summarise_run(run: Path, path: Path) -> dict | None:
+def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
     """The small record of a training run kept beside its evaluations (and in results/): its
-    length and, over the last 10% of its steps, the mean of each diagnostic it logged. Written
-    once; None when the run has no log."""
+    length, over the last 10% of its steps the mean of each diagnostic it logged, the time of
+    its steps (their median and their sum, without start-up and checkpoints) and, with
+    ``machine`` (in the process that trained it), the machine (arfm.machine). Written once;
+    None when the run has no log."""
     if path.is_file():
         return json.loads(path.read_text())
     if not (run / "train_log.jsonl").is_file():
         return None
     rows = stages.read_log(run)
     tail = rows[-max(1, len(rows) // 10) :]
+    times = [r["time/step_s"] for r in rows]
     out = {
         "steps": rows[-1]["step"],
         "window": f"steps {tail[0]['step']}-{tail[-1]['step']}",
         "means": {k: sum(r[k] for r in tail) / len(tail) for k in SUMMARY_KEYS if k in tail[0]},
-        "seconds_per_step_median": sorted(r["time/step_s"] for r in rows)[len(rows) // 2],
+        "seconds_per_step_median": sorted(times)[len(rows) // 2],
+        "train_seconds": round(sum(times), 1),
     }
+    if machine:
+        from arfm.machine import describe
+
+        out["machine"] = describe()
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, out)
     return out
@@ -305,6 +314,19 @@ def load_results(cfg: BenchConfig) -> dict:
                 paths = {k: layout.eval_path(root, suite, name, k, sigma) for k in cfg.seeds}
                 out.setdefault(suite, {}).setdefault(name, {})[f"{sigma:g}"] = read_seeds(paths)
     return out
+
+
+def unit_records(cfg: BenchConfig) -> tuple[list[Path], list[Path]]:
+    """The training summaries and evaluation JSONs of the (suite, unit, seed) runs of the plan
+    that exist."""
+    root = Path(cfg.out)
+    summaries, evaluations = [], []
+    for suite in cfg.suites:
+        for name in cfg.names:
+            for seed in cfg.seeds:
+                summaries.append(layout.summary_path(root, suite, name, seed))
+                evaluations += [layout.eval_path(root, suite, name, seed, s) for s in cfg.noise]
+    return [p for p in summaries if p.is_file()], [p for p in evaluations if p.is_file()]
 
 
 def missing_results(cfg: BenchConfig) -> list[str]:

@@ -1,0 +1,103 @@
+"""The "How this was run" section of bench reports (arfm.bench.provenance) and the machine
+record behind it (arfm.machine)."""
+
+import argparse
+import json
+import shlex
+
+import pytest
+
+from arfm import config as cfg_io
+from arfm.bench import provenance
+from arfm.bench.config import BenchConfig
+from arfm.machine import describe, machine_text
+
+
+def _parsed(command: str) -> BenchConfig:
+    from arfm.bench.cli import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    argv = shlex.split(command)
+    assert argv[:2] == ["arfm", "bench"]
+    return cfg_io.build(BenchConfig, parser.parse_args(argv[2:]))
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        BenchConfig(protocol="sampling", preset="state-go4k", suite="object", seeds=(0, 1, 2),
+                    out="results/sampling-object"),
+        BenchConfig(protocol="perturbation", preset="state-go4k", seeds=(1,), out="o",
+                    methods=("fm", "arfm"), lam=0.5, target_ess=0.6),
+        BenchConfig(protocol="continual", preset="ci", seeds=(0,), out="c",
+                    sequences=("G2>G1+O1",), lam="auto"),
+    ],
+)  # fmt: skip
+def test_the_command_line_builds_the_configuration_it_was_written_from(cfg):
+    command = provenance.command_line(cfg)
+    assert _parsed(command) == cfg
+    assert "--workers" not in command and "--progress" not in command  # not the run's settings
+
+
+def test_the_command_line_leaves_out_the_defaults():
+    cfg = BenchConfig(protocol="ablation", preset="state-go4k", seeds=(0, 1, 2), out="x")
+    assert provenance.command_line(cfg) == (
+        "arfm bench --protocol ablation --preset state-go4k --seeds 0,1,2 --out x"
+    )
+    chains = BenchConfig(protocol="continual", preset="ci", seeds=(0,), out="a b",
+                         sequences=("G2>G1+O1",))  # fmt: skip
+    # quoted for a shell: > would redirect
+    assert provenance.command_line(chains) == (
+        "arfm bench --protocol continual --preset ci --sequences 'G2>G1+O1' --seeds 0 --out 'a b'"
+    )
+
+
+def _summary(path, **fields):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {"steps": 100, "seconds_per_step_median": 0.5, "means": {}, **fields}
+    path.write_text(json.dumps(record))
+    return path
+
+
+def test_the_section_counts_episodes_compute_and_machines_from_the_files(tmp_path):
+    cfg = BenchConfig(protocol="sampling", preset="ci", seeds=(0, 1), out=str(tmp_path))
+    pooled = {  # results.json's cells: 2 seeds of 10 episodes, one of 8 + 8
+        "tiny": {
+            "fm": {"0": {"successes": 3, "n": 20, "seed_srs": [0.1, 0.2]}},
+            "arfm": {"0": {"successes": 5, "n": 16, "seed_srs": [0.25, 0.375]}},
+        }
+    }
+    machine = {"cpu": "Some CPU", "cores": 2, "torch_threads": 1, "gpu": ""}
+    summaries = [
+        _summary(tmp_path / "a.json", train_seconds=3000.0, machine=machine),
+        _summary(tmp_path / "b.json", train_seconds=1500.0, machine=machine),
+        _summary(tmp_path / "c.json", steps=200),  # no sum, no machine: 200 × 0.5 s
+    ]
+    evals = []
+    for i, seconds in enumerate((100.0, 260.0)):
+        evals.append(tmp_path / f"e{i}.json")
+        evals[-1].write_text(json.dumps({"eval/seconds": seconds, "eval/tasks": {}}))
+    text = provenance.section(cfg, pooled, summaries, evals)
+    assert text.startswith("\n## How this was run\n\n    arfm bench --protocol sampling")
+    assert "Seeds 0, 1; 16 to 20 evaluation episodes per cell" in text
+    assert "8 to 10 per seed" in text
+    # 3000 + 1500 + 200 * 0.5 = 4600 s = 1.3 h, an estimate since one run recorded no sum
+    assert "3 trainings of 100 to 200 steps, about 1.3 h of training steps" in text
+    assert "0.5 s per step" in text and "1 run(s) recorded no sum" in text
+    assert "2 evaluations, 6 min" in text  # 360 s
+    assert (
+        "Machine: 2 cores of Some CPU, 1 torch thread, no GPU (2 trainings); not recorded (1 "
+        in text
+    )
+
+
+def test_the_machine_record_says_what_the_process_runs_on():
+    import torch
+
+    record = describe()
+    assert record["cores"] >= 1 and record["cpu"]
+    assert record["torch_threads"] == torch.get_num_threads()
+    assert (record["gpu"] != "") == torch.cuda.is_available()
+    text = machine_text({"cpu": "X", "cores": 16, "torch_threads": 4, "gpu": "NVIDIA H100"})
+    assert text == "16 cores of X, 4 torch threads, GPU NVIDIA H100"
