@@ -315,7 +315,7 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="fm,fm_oracle", help="methods (comma-separated)")
     p.add_argument("--seeds", default="0,1,2", help="training seeds (comma-separated)")
     p.add_argument("--steps", default="500,1000,2000,4000,8000", help="lengths evaluated")
-    p.add_argument("--preset", default="demo", help="training preset (state mode)")
+    p.add_argument("--preset", default="demo", help="training preset (bench-pixels: pixels)")
     p.add_argument("--lr", type=float, default=None, help="flat learning rate (preset's peak)")
     p.add_argument("--ema", type=float, default=0.999, help="EMA decay of the evaluated weights")
     p.add_argument("--batch_size", type=int, default=None, help="batch (preset's)")

@@ -11,7 +11,6 @@ from typing import Literal
 from arfm.bench.presets import BENCH_PRESETS, BenchPreset
 from arfm.bench.protocol import Entry, Protocol
 from arfm.bench.registry import PROTOCOLS
-from arfm.core.settings import AlphaSolverConfig
 from arfm.objectives.registry import check_methods
 
 
@@ -37,8 +36,8 @@ class BenchConfig:
     """Show progress bars."""
     lam: float | Literal["auto"] | None = None
     """ARFM's lambda instead of the preset's: a number, or auto (calibrated to target_ess); a run folder keeps the lambda it was trained with."""
-    target_ess: float = AlphaSolverConfig.target_ess
-    """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets."""
+    target_ess: float | None = None
+    """lam auto: the ESS fraction of softmax(alpha R) that an average batch gets (none: the preset's, 0.8 unless it says otherwise)."""
     suite: str | None = None
     """The one suite to run on, one of the preset's: ablation and sampling (none: the preset's first), fewshot (none: the preset's few-shot suite, long), multitask and perturbation (none: every suite of the preset; a suite at a time lets two processes, or sessions, take the suites in the order wanted)."""
     sequences: tuple[str, ...] = ()

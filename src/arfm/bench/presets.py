@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Literal
+
+from arfm.core.settings import AlphaSolverConfig
 
 BENCH_LAM = 10.0
 """ARFM's lambda on the losses of the `bench` training preset, calibrated from training
@@ -53,8 +56,11 @@ class BenchPreset:
     """Training preset of pi0_mini."""
     steps: int
     """Training steps per run."""
-    lam: float
-    """ARFM's lambda (BENCH_LAM with the bench training preset, DEMO_PRESET_LAM with demo's)."""
+    lam: float | Literal["auto"]
+    """ARFM's lambda (BENCH_LAM with the bench training preset, DEMO_PRESET_LAM with demo's;
+    auto where no calibration on the preset's losses exists: calibrated to target_ess)."""
+    target_ess: float = AlphaSolverConfig.target_ess
+    """lam auto: the ESS fraction an average batch gets (also the bench's --lam auto default)."""
     eval_episodes_per_task: int
     """Evaluation episodes per task and noise level."""
     n_action_steps: int | None = None
@@ -157,6 +163,26 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         eval_episodes_per_task=20,
         not_the_setting="results/bench and results/bench-e were run with it (8000 steps, 10 "
         "actions per chunk), before the bench setting was measured",
+    ),
+    # Pixels mode: the demo's four goal tasks with the cameras as the policy's input, 64 px (the
+    # pixels policy's size), the bench-pixels training preset at 4000 steps of batch 32 (as many
+    # samples per task as the demo), lambda auto at target e^-1, which reproduces the bench's
+    # calibration on state losses (docs/results.md, "λ auto on the bench data") for losses of
+    # another scale.
+    "pixels-demo4": BenchPreset(
+        suites=("goal",),
+        episodes_per_task=35,
+        image_size=64,
+        train_preset="bench-pixels",
+        steps=4000,
+        lam="auto",
+        target_ess=0.37,
+        eval_episodes_per_task=20,
+        n_action_steps=BENCH_N_ACTION_STEPS,
+        tasks=DEMO_TASKS,
+        not_the_setting="pixels mode (the cameras as input, the bench-pixels training preset): "
+        "4000 steps of batch 32 give each of the four tasks the demo's samples; whether that "
+        "length suffices is for a pixels learning curve to say (docs/benchmark.md)",
     ),
     # The few-shot, continual and ablation protocols (and a three-suite perturbation run): long,
     # goal and object, 35 demonstrations per task, the bench training preset at 2000 steps, 5

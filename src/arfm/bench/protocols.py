@@ -107,7 +107,7 @@ def pipeline_config(cfg: BenchConfig, suite: str, seed: int) -> stages.PipelineC
         steps=p.steps,
         methods=cfg.methods,
         lam=p.lam if cfg.lam is None else cfg.lam,
-        target_ess=cfg.target_ess,
+        target_ess=p.target_ess if cfg.target_ess is None else cfg.target_ess,
         noise=cfg.noise,
         eval_episodes_per_task=p.eval_episodes_per_task,
         n_action_steps=p.n_action_steps,

@@ -34,7 +34,7 @@ def command_line(cfg: BenchConfig) -> str:
         parts.append(f"--methods {','.join(cfg.methods)}")
     if cfg.lam is not None:
         parts.append(f"--lam {cfg.lam:g}" if isinstance(cfg.lam, float) else f"--lam {cfg.lam}")
-    if cfg.target_ess != default.target_ess:
+    if cfg.target_ess not in (None, cfg.scale.target_ess):
         parts.append(f"--target_ess {cfg.target_ess:g}")
     parts.append(f"--out {shlex.quote(cfg.out)}")
     return " ".join(parts)

@@ -10,13 +10,14 @@ import dataclasses
 
 from arfm.core.settings import LEROBOT_SOLVER
 from arfm.train.config import TrainConfig
-from arfm.train.presets import bench, demo, finetune, gpu, paper, pixels, tiny
+from arfm.train.presets import bench, bench_pixels, demo, finetune, gpu, paper, pixels, tiny
 
 PRESETS: dict[str, TrainConfig] = {
     "tiny": tiny.CONFIG,
     "demo": demo.CONFIG,
     "bench": bench.CONFIG,
     "pixels": pixels.CONFIG,
+    "bench-pixels": bench_pixels.CONFIG,
     "gpu": gpu.CONFIG,
     "paper": paper.CONFIG,
     "finetune": finetune.CONFIG,
