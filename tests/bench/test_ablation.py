@@ -59,6 +59,10 @@ def test_a_small_ablation_runs_and_reports(tmp_path, ci_bench_out):
         assert f"| {arm} |" in text
     assert "λ = auto, target ESS 0.8" in text and "M = 1 (λ = 1)" in text
     assert "| Δ vs fm |" in text
+    # the seed-aware differences: every arm against fm
+    assert "## Differences (tiny)" in text
+    for arm in ("rwr", "arfm-lam5", "arfm-auto0.8", "arfm-M1", "arfm-M20"):
+        assert f"| σ ∈ {{0, 0.2}} | {arm} − fm |" in text
     assert (tmp_path / "a" / "ablation_lambda.png").stat().st_size > 0
     assert (tmp_path / "a" / "ablation_iters.png").stat().st_size > 0
     assert all(item["done"] for item in plan(cfg))
@@ -91,6 +95,8 @@ def test_the_difference_to_fm_pairs_seed_k_with_seed_k_over_both_noise_levels():
 
 
 def test_differences_print_halves_away_from_zero():
-    assert [ablation.points(d) for d in (1 / 80, -1 / 80, -0.1375, 0.0, -1e-9, 0.2)] == [
+    from arfm.bench.report import points
+
+    assert [points(d) for d in (1 / 80, -1 / 80, -0.1375, 0.0, -1e-9, 0.2)] == [
         "+1.3", "-1.3", "-13.8", "+0.0", "+0.0", "+20.0",
     ]  # fmt: skip

@@ -143,6 +143,16 @@ def test_k_shot_selection_takes_exactly_k_per_task_nested_and_deterministic(tmp_
     assert all(len({profile_of[e] for e in eps[:3]}) == 3 for eps in four.values())
 
 
+def test_the_fewshot_differences_pair_each_method_with_fm_at_the_same_k():
+    from arfm.bench.fewshot import comparisons
+
+    assert comparisons(("fm", "rwr", "arfm"), (10, 30)) == [
+        ("rwr-k30", "fm-k30"), ("arfm-k30", "fm-k30"), ("arfm-k30", "rwr-k30"),
+        ("rwr-k10", "fm-k10"), ("arfm-k10", "fm-k10"), ("arfm-k10", "rwr-k10"),
+    ]  # fmt: skip
+    assert comparisons(("arfm",), (10,)) == []
+
+
 def test_the_fewshot_plan_has_every_method_at_every_k_and_noise():
     cfg = BenchConfig(protocol="fewshot", preset="state-go", seeds=(0, 1, 2), out="nowhere")
     assert cfg.suites == ("long",) and cfg.noise == (0.1, 0.15, 0.2)
@@ -178,6 +188,8 @@ def test_a_tiny_fewshot_bench_runs_and_reports(tmp_path, ci_bench_out):
     text = run_bench(cfg).read_text()
     assert "| method | 2-shot | 1-shot | average |" in text
     assert "| fm |" in text and "| arfm |" in text and "fewshot.png" in text
+    assert "## Differences at each k (tiny)" in text
+    assert "| σ ∈ {0.1, 0.15, 0.2} | arfm-k2 − fm-k2 |" in text
     assert (tmp_path / "f" / "fewshot.png").stat().st_size > 0
     assert all(item["done"] for item in plan(cfg))
     trained = json.loads(

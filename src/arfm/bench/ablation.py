@@ -18,14 +18,20 @@ and ESS/B over the last 10% of training, per arm), ``ablation_lambda.png`` and
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm.bench import protocols, stages
 from arfm.bench.protocol import Entry, FirstSuiteProtocol, Unit, entries
-from arfm.bench.report import markdown_table, mean_diagnostic, paired_seeds, pool
+from arfm.bench.report import (
+    difference_table,
+    markdown_table,
+    mean_diagnostic,
+    paired_seeds,
+    points,
+    pool,
+)
 
 if TYPE_CHECKING:
     from arfm.bench.config import BenchConfig
@@ -97,13 +103,6 @@ def paired_difference(results: dict, arm: str, ref: str = "fm") -> tuple[float, 
         for k in common
     ]
     return sum(per_seed) / len(per_seed), per_seed
-
-
-def points(d: float) -> str:
-    """A difference of SRs in points, one decimal, halves away from zero (+1.3 and -1.3 for
-    +-1/80, where plain rounding of the binary float gives +1.2 and -1.3 or the like)."""
-    tenths = math.floor(abs(round(1000 * d, 6)) + 0.5)
-    return f"{'-' if d < 0 and tenths else '+'}{tenths / 10:.1f}"
 
 
 def difference_text(diff: tuple[float, list] | None) -> str:
@@ -245,6 +244,12 @@ class Ablation(FirstSuiteProtocol):
             protocols.head(cfg) + f"Suite {suite}.\n\n",
             ablation_table(base, arms(cfg.scale), results[suite], summaries),
         ]
+        ran = [a.name for a in arms(cfg.scale) if any(results[suite].get(a.name, {}).values())]
+        pairs = [(a, "fm") for a in ran if a != "fm"] if "fm" in ran else []  # every arm vs fm
+        both = {f"σ ∈ {{{', '.join(f'{s:g}' for s in NOISE)}}}": [f"{s:g}" for s in NOISE]}
+        lines.append(
+            difference_table(results, [suite], pairs, both, heading=f"Differences ({suite})")
+        )
         for grid in ("lambda", "iters"):
             path = plot_ablation(
                 root / f"ablation_{grid}.png", arms(cfg.scale), results[suite], summaries, grid

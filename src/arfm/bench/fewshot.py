@@ -25,6 +25,7 @@ from arfm.bench import protocols
 from arfm.bench.protocol import Entry, Protocol, Unit, entries
 from arfm.bench.report import (
     Cell,
+    difference_table,
     grid_table,
     markdown_table,
     method_label,
@@ -67,13 +68,28 @@ def cells(results: dict, methods, ks) -> dict[str, dict[str, Cell]]:
     return out
 
 
+_NOISES_TEXT = f"σ ∈ {{{', '.join(f'{s:g}' for s in NOISE)}}}"
+
+
+def comparisons(methods: tuple[str, ...], ks: tuple[int, ...]) -> list[tuple[str, str]]:
+    """The differences table's (unit, reference) pairs: at every k, from the largest, every
+    method against fm at the same k, and arfm against rwr."""
+    pairs = []
+    for k in sorted(ks, reverse=True):
+        if "fm" in methods:
+            pairs += [(f"{m}-k{k}", f"fm-k{k}") for m in methods if m != "fm"]
+        if {"arfm", "rwr"} <= set(methods):
+            pairs.append((f"arfm-k{k}", f"rwr-k{k}"))
+    return pairs
+
+
 def fewshot_tables(results: dict, methods, ks, suite: str) -> str:
     """The paper's layout: SR averaged over the noise levels per k and their average; then per
     k and noise level."""
     order = [str(k) for k in sorted(ks, reverse=True)]
     avg = cells(results, methods, ks)
     parts = [
-        f"## Few-shot success rate on {suite}, averaged over σ ∈ {{0.1, 0.15, 0.2}}\n",
+        f"## Few-shot success rate on {suite}, averaged over {_NOISES_TEXT}\n",
         grid_table(avg, order, average="average", column_label=lambda k: f"{k}-shot"),
     ]
     header = ["method"] + [f"{k}-shot σ = {s:g}" for k in order for s in NOISE]
@@ -123,4 +139,8 @@ class FewShot(Protocol):
         path = plot_fewshot(Path(cfg.out) / "fewshot.png", results[suite], cfg.methods, ks, suite)
         if path is not None:
             text += f"\n\n![SR against k]({path.name})\n"
+        text += difference_table(
+            results, [suite], comparisons(cfg.methods, ks), {_NOISES_TEXT: [f"{s:g}" for s in NOISE]},
+            heading=f"Differences at each k ({suite})",
+        )  # fmt: skip
         return text + protocols.diagnostics_table(cfg)

@@ -154,9 +154,11 @@ def difference(
     return Difference(point, newcombe_interval(ka, na, kb, nb), (low, high), len(seeds))
 
 
-def points(x: float) -> str:
-    """A difference of SRs in signed percentage points: +12.5."""
-    return f"{100 * x:+.1f}"
+def points(d: float) -> str:
+    """A difference of SRs in signed points, one decimal, halves away from zero (+1.3 and -1.3
+    for +-1/80, where plain rounding of the binary float gives +1.2 and -1.3 or the like)."""
+    tenths = math.floor(abs(round(1000 * d, 6)) + 0.5)
+    return f"{'-' if d < 0 and tenths else '+'}{tenths / 10:.1f}"
 
 
 def interval_points(bounds: tuple[float, float]) -> str:
