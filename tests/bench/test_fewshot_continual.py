@@ -116,6 +116,20 @@ def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_pat
     assert "| 50.0 ±35.4 | 50.0 |" in text
     assert "| arfm |" in text and "| 0.0 | 58.3 |" in text
     assert "| fm | 50.0 | 50.0 |" in text and "| arfm | 0.0 | 58.3 |" in text
+    # arfm − fm: Avg SR +8.3, NBT −50.0, each with the seed bootstrap's interval
+    from arfm.eval.metrics import seed_bootstrap_statistic
+
+    diffs = continual.difference_table(spec, results)
+    row = next(line for line in diffs.splitlines() if line.startswith("| G2>G1+O1 | arfm − fm |"))
+    cells = {  # per seed: (successes, episodes) of the columns G after 1, G after 2, O after 2
+        "arfm": [[(2, 4), (3, 4), (0, 4)], [(2, 4), (3, 4), (4, 4)]],
+        "fm": [[(4, 4), (1, 4), (2, 4)], [(2, 4), (1, 4), (2, 4)]],
+    }
+    d, low, high = seed_bootstrap_statistic(cells["arfm"], cells["fm"], lambda sr: sr.mean(-1))
+    assert d == pytest.approx(7 / 12 - 1 / 2)
+    assert f"| +8.3 [{100 * low:+.1f}, {100 * high:+.1f}] | -50.0 [" in row and row.endswith(
+        "| 2 |"
+    )
 
 
 # ----------------------------------------------------------------------------- few-shot
@@ -258,6 +272,7 @@ def test_a_tiny_continual_bench_fine_tunes_stage_after_stage_and_reports(tmp_pat
     summary = json.loads((evaluated / "stage2" / "train_summary.json").read_text())
     assert summary["steps"] == 6 and summary["train_seconds"] > 0 and summary["machine"]["cores"]
     assert "## How this was run" in text and "4 trainings of 6 steps" in text
+    assert "| G2>G1+O1 | arfm − fm |" in text  # the seed-bootstrap differences
     assert "6 evaluations" in text
     # A second invocation finds everything done and trains nothing.
     before = load_file(str(resolve_checkpoint(stage / "stage2") / "model.safetensors"))

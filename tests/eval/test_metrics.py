@@ -117,6 +117,47 @@ def test_seed_bootstrap_matches_a_slow_reference_loop():
     )  # reproducible for a seed
 
 
+def test_a_statistic_of_several_cells_matches_a_slow_reference_loop():
+    import numpy as np
+
+    from arfm.eval.metrics import seed_bootstrap_statistic
+
+    # two cells per seed; the statistic: how much the first cell's SR exceeds the second's
+    a = [[(30, 40), (10, 40)], [(25, 40), (20, 40)], [(35, 40), (12, 40)]]
+    b = [[(20, 40), (18, 40)], [(22, 40), (22, 40)], [(26, 40), (20, 40)]]
+
+    def drop(sr):
+        return np.maximum(0.0, sr[..., 0] - sr[..., 1])
+
+    point, low, high = seed_bootstrap_statistic(a, b, drop, n_boot=20_000, seed=1)
+    assert point == pytest.approx((90 - 42) / 120 - max(0, (68 - 60) / 120))
+    rng = np.random.default_rng(2)
+    out = []
+    for _ in range(4000):  # seeds drawn with replacement, then each cell's episodes
+        idx = rng.integers(0, 3, 3)
+
+        def stat(cells, idx=idx):
+            sr = []
+            for col in range(2):
+                eps = [
+                    np.array([1] * cells[i][col][0] + [0] * (40 - cells[i][col][0])) for i in idx
+                ]
+                sr.append(np.concatenate([rng.choice(e, 40) for e in eps]).mean())
+            return max(0.0, sr[0] - sr[1])
+
+        out.append(stat(a) - stat(b))
+    ref_low, ref_high = np.quantile(out, [0.025, 0.975])
+    assert low == pytest.approx(ref_low, abs=0.02) and high == pytest.approx(ref_high, abs=0.02)
+    # one column and the identity: the pooled difference of seed_bootstrap_difference
+    one = [[c[0]] for c in a], [[c[0]] for c in b]
+    same = seed_bootstrap_statistic(*one, lambda sr: sr[..., 0], n_boot=500, seed=3)
+    assert same == seed_bootstrap_difference(
+        [c[0] for c in a], [c[0] for c in b], n_boot=500, seed=3
+    )
+    with pytest.raises(ValueError, match="the same columns"):
+        seed_bootstrap_statistic([[(1, 2)]], [[(1, 2), (1, 2)]], drop)
+
+
 def test_seeds_that_disagree_widen_the_interval_beyond_the_episode_only_one():
     steady = [(20, 40), (20, 40), (20, 40)]
     spread = [(5, 40), (20, 40), (35, 40)]  # the same pooled SR, seeds far apart

@@ -43,6 +43,7 @@ from arfm.bench.report import (
     markdown_table,
     method_label,
     method_style,
+    points,
     pool,
     read_seeds,
 )
@@ -459,6 +460,62 @@ def tables(spec: Spec, results: dict) -> str:
     return "\n".join(parts)
 
 
+def _avg_sr(sr):
+    """The Avg SR of a row: the mean of its cells' SRs (last axis)."""
+    return sr.mean(axis=-1)
+
+
+def difference_table(spec: Spec, results: dict) -> str:
+    """Per sequence, each method's Avg SR and NBT minus fm's (and arfm's minus rwr's), with the
+    95% interval of the seed bootstrap (arfm.eval.metrics.seed_bootstrap_statistic: training
+    seeds paired, their episodes redrawn per cell), over the seeds both have in every cell."""
+    import numpy as np
+
+    from arfm.eval.metrics import seed_bootstrap_statistic
+
+    methods = spec.methods
+    pairs = [(m, "fm") for m in methods if m != "fm"] if "fm" in methods else []
+    pairs += [("arfm", "rwr")] if {"arfm", "rwr"} <= set(methods) else []
+    rows = []
+    for seq in spec.sequences:
+        stages_ = parse_sequence(seq)
+        columns = [(i, s) for i in range(len(stages_)) for s in seen(stages_, i)]
+        last = len(stages_) - 1
+        drops = [
+            (columns.index((i, s)), columns.index((last, s)))
+            for s, i in first_stage(stages_).items()
+            if i < last
+        ]
+
+        def nbt(sr, drops=drops):  # drops bound now: the sequence's (first, last) columns
+            return np.mean([np.maximum(0.0, sr[..., a] - sr[..., b]) for a, b in drops], axis=0)
+
+        for m, ref in pairs:
+            by = {x: results[seq][x] for x in (m, ref)}
+            seeds = sorted(set.intersection(*(set(by[x][i][s]) for x in by for i, s in columns)))
+            if not seeds:
+                continue
+            cells = {
+                x: [[(c.successes, c.n) for c in (pool([by[x][i][s][k]]) for i, s in columns)]
+                    for k in seeds]
+                for x in by
+            }  # fmt: skip
+            row = [seq, f"{method_label(m)} − {method_label(ref)}"]
+            for stat in (_avg_sr, *((nbt,) if drops else ())):
+                d, low, high = seed_bootstrap_statistic(cells[m], cells[ref], stat)
+                row.append(f"{points(d)} [{points(low)}, {points(high)}]")
+            rows.append([*row, *(["–"] if not drops else []), str(len(seeds))])
+    if not rows:
+        return ""
+    return (
+        "\n## Differences between methods\n\nThe first method's Avg SR and NBT minus the "
+        "second's, in points, with the 95% percentile interval of a bootstrap over training "
+        "seeds (seed k of both paired) and, within each, their episodes per cell; NBT ↓: a "
+        "negative difference is less forgetting.\n\n"
+        + markdown_table(["sequence", "difference", "Avg SR", "NBT", "seeds"], rows)
+    )
+
+
 def plot(path: Path, spec: Spec, results: dict, sequence: str) -> Path | None:
     """One panel per suite of the sequence: its SR after each stage that evaluates it, one line
     per method (95% intervals)."""
@@ -607,7 +664,7 @@ class Continual(Protocol):
         """The continual tables and plots, what is missing, the pooled SRs."""
         spec = self.spec(cfg)
         results = load(spec)
-        text = protocols.head(cfg) + tables(spec, results)
+        text = protocols.head(cfg) + tables(spec, results) + difference_table(spec, results)
         for seq in spec.sequences:
             name = f"continual_{folder(seq)}.png"
             if plot(Path(cfg.out) / name, spec, results, seq) is not None:

@@ -5,7 +5,7 @@ training seeds and episodes)."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 #: The 97.5% quantile of the standard normal distribution: z of a two-sided 95% interval.
 Z_95 = 1.959963984540054
@@ -72,6 +72,27 @@ def seed_bootstrap_difference(
 
     Redrawing a seed's n episodes from its own success rate p is a Binomial(n, p) count, which
     is how the episodes are drawn here. Returns (difference, low, high)."""
+    return seed_bootstrap_statistic(
+        [[c] for c in a], [[c] for c in b], lambda sr: sr[..., 0],
+        paired=paired, n_boot=n_boot, level=level, seed=seed,
+    )  # fmt: skip
+
+
+def seed_bootstrap_statistic(
+    a: Sequence[Sequence[tuple[int, int]]],
+    b: Sequence[Sequence[tuple[int, int]]],
+    statistic: Callable,
+    *,
+    paired: bool = True,
+    n_boot: int = 10_000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """:func:`seed_bootstrap_difference` for a statistic of several success rates: ``a`` and
+    ``b`` hold, per training seed, (successes, episodes) per column (e.g. a continual
+    sequence's (stage, suite) cells); ``statistic`` maps the columns' SRs pooled over the seeds,
+    an array [..., columns], to a value per leading index (e.g. their mean, or an NBT). Returns
+    statistic(a) − statistic(b) on the data with the bootstrap's percentile interval."""
     import numpy as np
 
     if not a or not b:
@@ -82,18 +103,25 @@ def seed_bootstrap_difference(
         raise ValueError(f"level must be in (0, 1), got {level}")
     rng = np.random.default_rng(seed)
 
-    def draws(cells, idx):
-        k, n = (np.array([c[i] for c in cells], dtype=np.int64) for i in (0, 1))
-        if (n < 1).any() or (k < 0).any() or (k > n).any():
+    def counts(cells):
+        k, n = (np.array([[c[i] for c in row] for row in cells], dtype=np.int64) for i in (0, 1))
+        if k.ndim != 2 or (n < 1).any() or (k < 0).any() or (k > n).any():
             raise ValueError(f"each seed needs 0 <= successes <= episodes >= 1, got {cells}")
-        successes = rng.binomial(n[idx], k[idx] / n[idx])
-        return successes.sum(axis=1) / n[idx].sum(axis=1)
+        return k, n  # [seeds, columns]
+
+    (ka, na), (kb, nb) = counts(a), counts(b)
+    if ka.shape[1] != kb.shape[1]:
+        raise ValueError(f"both need the same columns, got {ka.shape[1]} and {kb.shape[1]}")
+
+    def draws(k, n, idx):
+        successes = rng.binomial(n[idx], k[idx] / n[idx])  # [n_boot, seeds, columns]
+        return statistic(successes.sum(axis=1) / n[idx].sum(axis=1))
 
     ia = rng.integers(0, len(a), size=(n_boot, len(a)))
     ib = ia if paired else rng.integers(0, len(b), size=(n_boot, len(b)))
-    diffs = draws(a, ia) - draws(b, ib)
-    point = sum(k for k, _ in a) / sum(n for _, n in a) - sum(k for k, _ in b) / sum(
-        n for _, n in b
+    diffs = draws(ka, na, ia) - draws(kb, nb, ib)
+    point = float(
+        statistic(ka.sum(axis=0) / na.sum(axis=0)) - statistic(kb.sum(axis=0) / nb.sum(axis=0))
     )
     tail = (1 - level) / 2
     low, high = np.quantile(diffs, [tail, 1 - tail])
