@@ -130,9 +130,10 @@ def test_the_headline_pools_the_seeds_every_method_has_and_gives_the_gap_closed(
     assert rows["fm_adv (recipe)"].endswith("| +1.20 |")  # (0.8 - 0.2) / (0.7 - 0.2)
     assert rows["arfm"].endswith("| +0.60 |") and rows["fm"].endswith("| – | +0.00 |")
     # − fm: the seed bootstrap's difference over seed 0 (the seed all have), both noise levels
+    from arfm.bench.report import points
     from arfm.eval.metrics import seed_bootstrap_difference
 
     point, low, high = seed_bootstrap_difference([(16, 20)], [(4, 20)])
-    assert f"| +60.0 [{100 * low:+.1f}, {100 * high:+.1f}] |" in rows["fm_adv (recipe)"]
+    assert f"| +60.0 [{points(low)}, {points(high)}] |" in rows["fm_adv (recipe)"]
     assert point == pytest.approx(0.6) and low < 0.6 < high
     assert "goal" not in rows["method"]  # a suite without its folder is left out

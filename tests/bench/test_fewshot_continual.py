@@ -117,6 +117,7 @@ def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_pat
     assert "| arfm |" in text and "| 0.0 | 58.3 |" in text
     assert "| fm | 50.0 | 50.0 |" in text and "| arfm | 0.0 | 58.3 |" in text
     # arfm − fm: Avg SR +8.3, NBT −50.0, each with the seed bootstrap's interval
+    from arfm.bench.report import points
     from arfm.eval.metrics import seed_bootstrap_statistic
 
     diffs = continual.difference_table(spec, results)
@@ -127,9 +128,7 @@ def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_pat
     }
     d, low, high = seed_bootstrap_statistic(cells["arfm"], cells["fm"], lambda sr: sr.mean(-1))
     assert d == pytest.approx(7 / 12 - 1 / 2)
-    assert f"| +8.3 [{100 * low:+.1f}, {100 * high:+.1f}] | -50.0 [" in row and row.endswith(
-        "| 2 |"
-    )
+    assert f"| +8.3 [{points(low)}, {points(high)}] | -50.0 [" in row and row.endswith("| 2 |")
 
 
 # ----------------------------------------------------------------------------- few-shot

@@ -99,7 +99,7 @@ def test_a_malformed_evaluation_file_is_named_by_the_tables(tmp_path):
 
 def test_the_difference_table_pools_suites_and_pairs_the_seeds_both_methods_have():
     from arfm.bench.multitask import comparisons
-    from arfm.bench.report import difference_table
+    from arfm.bench.report import difference_table, points
     from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference
 
     assert comparisons(("fm", "rwr", "arfm")) == [("rwr", "fm"), ("arfm", "fm"), ("arfm", "rwr")]
@@ -115,5 +115,5 @@ def test_the_difference_table_pools_suites_and_pairs_the_seeds_both_methods_have
     # seeds 0, 1 over both suites: arfm 19/40, fm 10/40
     low, high = newcombe_interval(19, 40, 10, 40)
     _, b_low, b_high = seed_bootstrap_difference([(9, 20), (10, 20)], [(3, 20), (7, 20)])
-    want = f"| +22.5 | [{100 * low:+.1f}, {100 * high:+.1f}] | [{100 * b_low:+.1f}, {100 * b_high:+.1f}] | 2 |"
+    want = f"| +22.5 | [{points(low)}, {points(high)}] | [{points(b_low)}, {points(b_high)}] | 2 |"
     assert row.endswith(want), row

@@ -134,7 +134,7 @@ def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questio
 
 
 def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tmp_path):
-    from arfm.bench.report import seed_cells
+    from arfm.bench.report import points, seed_cells
     from arfm.eval.metrics import seed_bootstrap_difference
 
     cfg = BenchConfig(
@@ -155,9 +155,9 @@ def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tm
     b = seed_cells(results, ["tiny"], "fm", ["0", "0.2"], [0, 1])
     assert (a, b) == ([(5, 8), (6, 8)], [(1, 8), (1, 8)])
     _, low, high = seed_bootstrap_difference(a, b)
-    # (11 - 2) / 16 = +56.2 points, with the paired seed bootstrap over the two seeds
-    assert row.startswith("| σ ∈ {0, 0.2} | fm_adv − fm | +56.2 |")
-    assert row.endswith(f"| [{100 * low:+.1f}, {100 * high:+.1f}] | 2 |")
+    # (11 - 2) / 16 = +56.25 points (+56.3, halves away from zero), paired seed bootstrap
+    assert row.startswith("| σ ∈ {0, 0.2} | fm_adv − fm | +56.3 |")
+    assert row.endswith(f"| [{points(low)}, {points(high)}] | 2 |")
 
 
 @pytest.mark.slow
