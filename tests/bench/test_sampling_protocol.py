@@ -126,8 +126,9 @@ def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questio
     pairs = sampling.comparisons(names)
     assert pairs[: len(names) - 1] == [(n, "fm") for n in names if n != "fm"]
     assert pairs[len(names) - 1 :] == [
-        ("fm_adv", "arfm"), ("fm_adv", "fm-sample-episode-T0.5"), ("arfm_adv", "fm_adv"),
-        ("recap", "fm_adv"), ("arfm", "rwr"),
+        ("fm_adv", "arfm"), ("fm_adv", "fm-sample-episode-T0.25"),
+        ("fm_adv", "fm-sample-episode-T0.5"), ("fm_adv", "fm-sample-episode-T1"),
+        ("arfm_adv", "fm_adv"), ("recap", "fm_adv"), ("arfm", "rwr"),
     ]  # fmt: skip
     # arms that did not run are in no pair; without fm only the questions remain
     assert sampling.comparisons(["fm_adv", "arfm", "rwr"]) == [("fm_adv", "arfm"), ("arfm", "rwr")]

@@ -84,15 +84,14 @@ def draws() -> list[Draw]:
 def comparisons(names: list[str]) -> list[tuple[str, str]]:
     """(arm, reference) pairs of the differences table, among the arms that ran: every arm
     against fm; then the questions the protocol asks of the signal: the sampler against the
-    batch weights (fm_adv − arfm), the data's temperature against the hand-picked one (fm_adv −
-    T 0.5), both places against the sampler alone (arfm_adv − fm_adv), conditioning against
-    sampling (recap − fm_adv) and ARFM's adaptive alpha against RWR's fixed one (arfm − rwr)."""
+    batch weights (fm_adv − arfm), the data's temperature against each fixed one (fm_adv − T),
+    both places against the sampler alone (arfm_adv − fm_adv), conditioning against sampling
+    (recap − fm_adv) and ARFM's adaptive alpha against RWR's fixed one (arfm − rwr)."""
     ran = set(names)
     pairs = [(n, "fm") for n in names if n != "fm"] if "fm" in ran else []
-    questions = [
-        ("fm_adv", "arfm"), ("fm_adv", "fm-sample-episode-T0.5"), ("arfm_adv", "fm_adv"),
-        ("recap", "fm_adv"), ("arfm", "rwr"),
-    ]  # fmt: skip
+    questions = [("fm_adv", "arfm")]
+    questions += [("fm_adv", f"fm-sample-episode-T{t:g}") for t in TEMPERATURES]
+    questions += [("arfm_adv", "fm_adv"), ("recap", "fm_adv"), ("arfm", "rwr")]
     return pairs + [q for q in questions if set(q) <= ran]
 
 
