@@ -59,9 +59,10 @@ FROZEN = {
 """Folders whose tables today's code no longer rebuilds, with the reason: left as committed."""
 
 
-def rebuild_command(folder: Path) -> list[str] | None:
-    """The command that rebuilds a results folder's tables in place (None: nothing recorded, or
-    the folder is FROZEN)."""
+def rebuild_command(folder: Path, root: Path = ROOT) -> list[str] | None:
+    """The command, run in ``root`` (the repository, or the copy --check builds in), that
+    rebuilds a results folder's tables in place (None: nothing recorded, or the folder is
+    FROZEN). Its paths are relative to ``root``, as the committed files record them."""
     if folder.name in FROZEN:
         return None
     if (folder / "results.json").is_file():
@@ -70,13 +71,15 @@ def rebuild_command(folder: Path) -> list[str] | None:
             return None
         argv = [sys.executable, "-m", "arfm", "bench", "--protocol", config["protocol"]]
         argv += ["--preset", config["preset"], "--seeds", _join(config["seeds"])]
-        argv += ["--methods", _join(config["methods"]), "--out", _path(folder)]
+        argv += ["--methods", _join(config["methods"]), "--out", _path(folder, root)]
         for name in ("suite", "sequences", "arms", "lam"):
             if config.get(name) not in (None, [], ()):
                 value = config[name]
                 argv += [f"--{name}", _join(value) if isinstance(value, list) else str(value)]
         argv += ["--progress", str(config.get("progress", True)).lower()]
-        return [*argv, "--target_ess", str(config["target_ess"]), "--report_only", "true"]
+        if config.get("target_ess") is not None:
+            argv += ["--target_ess", str(config["target_ess"])]
+        return [*argv, "--report_only", "true"]
     if (folder / "curve.json").is_file():
         settings = json.loads((folder / "curve.json").read_text())["settings"]
         argv = [sys.executable, str(ROOT / "benchmarks" / "learning_curve.py")]
@@ -87,7 +90,8 @@ def rebuild_command(folder: Path) -> list[str] | None:
                 argv.append(f"--{name}")
             else:
                 argv += [f"--{name}", _join(value) if isinstance(value, list) else str(value)]
-        return [*argv, "--out", _path(folder), "--results", _path(folder), "--report_only"]
+        out = _path(folder, root)
+        return [*argv, "--out", out, "--results", out, "--report_only"]
     return None
 
 
@@ -95,19 +99,19 @@ def _join(values) -> str:
     return ",".join(map(str, values))
 
 
-def _path(folder: Path) -> str:
-    """As the committed files record it: relative to the repository where it is inside it."""
-    return str(folder.relative_to(ROOT)) if folder.is_relative_to(ROOT) else str(folder)
+def _path(folder: Path, root: Path) -> str:
+    """As the committed files record it: relative to ``root`` where it is inside it."""
+    return str(folder.relative_to(root)) if folder.is_relative_to(root) else str(folder)
 
 
 def rebuild(results: Path) -> list[Path]:
     """Rebuild every folder of ``results`` that records how; returns those folders."""
     done = []
     for folder in sorted(p for p in results.iterdir() if p.is_dir()):
-        argv = rebuild_command(folder)
+        argv = rebuild_command(folder, results.parent)
         if argv is None:
             continue
-        run = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+        run = subprocess.run(argv, capture_output=True, text=True, cwd=results.parent)
         if run.returncode != 0:
             raise RuntimeError(f"rebuilding {folder} failed ({' '.join(argv)}):\n{run.stderr}")
         done.append(folder)
