@@ -91,7 +91,8 @@ def test_a_bench_folder_is_rebuilt_with_the_configuration_it_recorded(tmp_path):
     )
     assert flags["--target_ess"] == "0.8"
     # run in the root it is given, with --out relative to it (so a report records results/...)
-    assert dict(zip(*[iter(tool.rebuild_command(folder, tmp_path)[4:])] * 2))["--out"] == "f"
+    relative = tool.rebuild_command(folder, tmp_path)
+    assert relative[relative.index("--out") + 1] == "f"
     assert tool.rebuild_command(tmp_path) is None  # nothing recorded: not rebuilt
 
 
