@@ -14,7 +14,7 @@ Three steps, each from files alone (no training, no simulation):
    suite (HEADLINE_SOURCES).
 3. Every generated region of the pages is replaced by the section of the file it names::
 
-       <!-- table: results/bench-e/tables.md § Differences over all suites (goal, object) -->
+       <!-- table: results/perturbation-state-go/tables.md § Differences over all suites (goal, object) -->
        ...
        <!-- end table -->
 
@@ -53,7 +53,7 @@ REGION = re.compile(
 
 
 FROZEN = {
-    "sampling-before-e": "its arms rwr-sample-episode-T1 and fm-sample-frame-T1 are not among "
+    "sampling-state-go-without-e": "its arms rwr-sample-episode-T1 and fm-sample-frame-T1 are not among "
     "today's sampling protocol's, so today's report would drop them",
 }
 """Folders whose tables today's code no longer rebuilds, with the reason: left as committed."""

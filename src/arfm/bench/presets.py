@@ -13,7 +13,7 @@ from arfm.core.settings import AlphaSolverConfig
 BENCH_LAM = 10.0
 """ARFM's lambda on the losses of the `bench` training preset, calibrated from training
 diagnostics alone, (4e^2 - 2e) sigma_L^2 / sigma_R of a calibration run, so that alpha* is on
-average RWR's fixed alpha = 1 (results/bench/lambda_calibration.json, docs/benchmark.md); the
+average RWR's fixed alpha = 1 (results/perturbation-state-go-without-e/lambda_calibration.json, docs/benchmark.md); the
 paper's 5e-4 would pin alpha* at alpha_min there."""
 DEMO_PRESET_LAM = 1.0
 """ARFM's lambda for the bench presets that train with the `demo` training preset."""
@@ -151,7 +151,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         ablation_iters=(1, 5, 20),
     ),
     # state-go4k's data and evaluation at 8000 steps and 10 actions per chunk: the setting of the
-    # comparison in results/bench and results/bench-e, chosen before the weighted methods' and
+    # comparison in results/perturbation-state-go-without-e and results/perturbation-state-go, chosen before the weighted methods' and
     # the sampler's learning curves were measured.
     "state-go": BenchPreset(
         suites=("goal", "object"),
@@ -161,7 +161,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         steps=8000,
         lam=BENCH_LAM,
         eval_episodes_per_task=20,
-        not_the_setting="results/bench and results/bench-e were run with it (8000 steps, 10 "
+        not_the_setting="results/perturbation-state-go-without-e and results/perturbation-state-go were run with it (8000 steps, 10 "
         "actions per chunk), before the bench setting was measured",
     ),
     # Pixels mode: the demo's four goal tasks with the cameras as the policy's input, 64 px (the

@@ -23,7 +23,7 @@ class RewardConfig:
     preset: Literal["default", "paper"] = "default"
     """default: the 13 components and the paper's weights, fixed to rank quality: (a) each smoothness term and each MSE divided by its dataset mean (unit-free; scales in arfm_labels.json), (b) bounded components as costs c - 1 (progress counted in gripper sub-goals against its group's reference S_ref, the low median over successful episodes; pauses do not count), (c) success as -1 per frame until the task is done plus, on a failed episode's last frame, the total cost of the costliest successful episode of its group (every failure ranks below every success), (e) a failed episode's last frame is no sub-goal: the frames of its last segment get no similarity credit (cost -1 on the six image terms and the joint term); paper: the table read literally. See docs/rewards.md."""
     failed_last_frame_goal: bool = False
-    """default preset: keep a failed episode's last frame as the sub-goal of its last segment's similarity terms, i.e. without (e), as results/bench's perturbation comparison was labelled. The paper preset always does."""
+    """default preset: keep a failed episode's last frame as the sub-goal of its last segment's similarity terms, i.e. without (e), as results/perturbation-state-go-without-e's perturbation comparison was labelled. The paper preset always does."""
     k_mse: float = 1.0
     """k_mse in exp(-k_mse * image MSE); images in [0, 1]; the default preset divides the MSE by its dataset mean first."""
     k_joint: float = 1.0
