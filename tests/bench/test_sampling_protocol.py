@@ -192,3 +192,32 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
     assert "Machine: " in text and "not recorded" not in text
     uniform = tmp_path / "s" / "runs" / "tiny" / "fm" / "seed0" / "train_log.jsonl"
     assert "train/sampled_frac" not in json.loads(uniform.read_text().splitlines()[0])
+
+
+def test_report_only_with_arms_tables_those_arms_alone(tmp_path):
+    import argparse
+
+    from arfm.bench import cli
+    from arfm.bench.layout import eval_path
+
+    for arm, k in (("fm", 1), ("fm_adv", 3)):
+        for sigma in sampling.NOISE:
+            path = eval_path(tmp_path, "tiny", arm, 0, sigma)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(_result([1] * k + [0] * (4 - k))))
+
+    def report(*extra):
+        parser = argparse.ArgumentParser()
+        cli.add_arguments(parser)
+        argv = ["--protocol", "sampling", "--preset", "ci", "--seeds", "0", "--out", str(tmp_path)]
+        assert cli.run(parser.parse_args([*argv, "--report_only", "true", *extra])) == 0
+        return (tmp_path / "tables.md").read_text()
+
+    whole = report()
+    assert "| fm-sample-episode-T1 |" in whole and "Partial run" in whole
+    chosen = report("--arms", "fm,fm_adv")
+    assert "| fm |" in chosen and "| fm_adv |" in chosen and "Partial run" not in chosen
+    assert "| fm-sample-episode-T1 |" not in chosen and "| recap |" not in chosen
+    assert "| σ ∈ {0, 0.2} | fm_adv − fm | +50.0 |" in chosen  # 6/8 − 2/8
+    config = json.loads((tmp_path / "results.json").read_text())["config"]
+    assert config["arms"] == ["fm", "fm_adv"]  # so that the results page rebuilds the same

@@ -26,7 +26,7 @@ class BenchAction:
     dry_run: bool = False
     """List what would run and what is done."""
     report_only: bool = False
-    """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run)."""
+    """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); with --arms, the tables of those arms alone."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
                     "give the --out of a bench run, or its results/ copy"
                 )
             protocols.check_run_lengths(cfg)
-        path = protocols.write_tables(cfg, None) if report else protocols.run_bench(cfg)
+        path = protocols.write_tables(cfg, None, arms=True) if report else protocols.run_bench(cfg)
     except (ValueError, FileNotFoundError, RuntimeError) as err:
         print(f"arfm bench: error: {err}", file=sys.stderr)
         return 2

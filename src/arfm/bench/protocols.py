@@ -64,10 +64,13 @@ def run_bench(cfg: BenchConfig) -> Path:
     return write_tables(cfg, time.perf_counter() - started)
 
 
-def write_tables(cfg: BenchConfig, seconds: float | None) -> Path:
-    """tables.md (the protocol's report, what is missing, the wall time) and results.json."""
+def write_tables(cfg: BenchConfig, seconds: float | None, arms: bool = False) -> Path:
+    """tables.md (the protocol's report, what is missing, the wall time) and results.json: of
+    the whole protocol, whatever --arms ran now, unless ``arms`` (``--report_only --arms``: the
+    tables of those arms alone, e.g. of a run that measures only some on purpose)."""
     root = Path(cfg.out)
-    cfg = dataclasses.replace(cfg, arms=())  # the whole protocol's tables, whatever ran now
+    if not arms:
+        cfg = dataclasses.replace(cfg, arms=())
     report = cfg.definition.report(cfg)
     text = report.text
     if report.missing:

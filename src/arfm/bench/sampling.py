@@ -105,7 +105,7 @@ def sampling_table(results: dict, summaries: dict) -> str:
     header = ["arm", "method", "frames drawn", *(f"SR σ = {s:g}" for s in NOISE)]
     header += [*(f"gap closed σ = {s:g}" for s in NOISE), "ESS/B", "sampled share"]
     rows = []
-    for d in draws():
+    for d in (d for d in draws() if d.name in results):  # the arms of the report
         cells = []
         for sigma in NOISE:
             found = list(results.get(d.name, {}).get(f"{sigma:g}", {}).values())
