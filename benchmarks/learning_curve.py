@@ -3,13 +3,15 @@
     .venv/bin/python benchmarks/learning_curve.py --dataset runs/bench12/data/goal --suite goal \
         --methods fm,fm_oracle,rwr,arfm,fm+adv --seeds 0,1,2 --steps 1000,2000,4000 --out runs/lc
 
-A method is a registry name (fm, fm_oracle, rwr, arfm, reinbot), optionally with ``+adv``: the
-same objective on batches drawn by advantage sampling (``--data.sampling advantage``, episode
-unit, temperature ``--temperature``). ``--lam`` is ARFM's lambda (10: the bench presets'),
-``--n_action_steps`` the actions executed per predicted chunk.
+A method is a registry name (fm, fm_oracle, rwr, arfm, fm_adv, reinbot, ...), optionally with
+``+adv``: the same objective on batches drawn by advantage sampling (``--data.sampling
+advantage``, episode unit, temperature ``--temperature``), or with ``@SHARE``: a sampler method
+(fm_adv, arfm_adv) at another target share of the frames (``--data.sampling_target_share``), e.g.
+``fm_adv@0.15``. ``--lam`` is ARFM's lambda (10: the bench presets'), ``--n_action_steps`` the
+actions executed per predicted chunk.
 
-What it is for: choosing the bench's training length and pi0_mini's state-mode settings (issue
-"Advantages that rank demonstration quality ..."), i.e. a length at which ``fm`` has stopped
+What it is for: choosing the bench's training length, pi0_mini's state-mode settings and the
+sampler's target share on evaluation states the bench does not use, i.e. a length at which ``fm`` has stopped
 improving and the oracle (``fm_oracle``: fm on the clean and pauses demonstrations only) is well
 above it, with the spread between training seeds shown.
 
@@ -49,18 +51,34 @@ def parse_list(text: str, kind=str) -> tuple:
         raise SystemExit(f"learning_curve.py: error: cannot read {text!r}: {err}") from err
 
 
-def split_method(name: str) -> tuple[str, bool]:
-    """(registry method, whether its batches are drawn by advantage sampling)."""
+def split_method(name: str) -> tuple[str, bool, float | None]:
+    """(registry method, whether its batches are drawn by advantage sampling at --temperature,
+    its sampler's target share or None)."""
+    name, at, share = name.partition("@")
     method, plus, rest = name.partition("+")
     if plus and rest != "adv":
         raise SystemExit(f"learning_curve.py: error: {name!r}: the only suffix is +adv")
-    return method, bool(plus)
+    if not at:
+        return method, bool(plus), None
+    try:
+        value = float(share)
+    except ValueError:
+        value = 0.0
+    from arfm.objectives.registry import get_method
+
+    sampler = dict(get_method(method).data).get("sampling_temperature") == "auto"
+    if plus or not sampler or not 0 < value <= 1:
+        raise SystemExit(
+            f"learning_curve.py: error: {name}@{share}: @SHARE takes a share in (0, 1] and a "
+            "sampler method whose temperature comes from it (fm_adv, arfm_adv), not +adv"
+        )
+    return method, False, value
 
 
 def train_config(args, name: str, seed: int, steps: int, out: Path):
     from arfm.train.presets import get_preset
 
-    method, advantage_sampling = split_method(name)
+    method, advantage_sampling, share = split_method(name)
     base = get_preset(args.preset)
     optim = dataclasses.replace(
         base.optim,
@@ -85,6 +103,8 @@ def train_config(args, name: str, seed: int, steps: int, out: Path):
             sampling_unit="episode",
             sampling_temperature=args.temperature,
         )
+    if share is not None:
+        data = dataclasses.replace(data, sampling_target_share=share)
     objective = dataclasses.replace(base.objective, method=method)
     if args.lam is not None:
         objective = dataclasses.replace(

@@ -1,0 +1,57 @@
+"""benchmarks/learning_curve.py's method names and the runs they configure."""
+
+import importlib.util
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _curve():
+    spec = importlib.util.spec_from_file_location(
+        "learning_curve", ROOT / "benchmarks" / "learning_curve.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _args(**kw):
+    base = dict(
+        preset="bench",
+        lr=None,
+        ema=0.999,
+        width=None,
+        depth=None,
+        n_action_steps=None,
+        batch_size=None,
+        dataset="d",
+        temperature=0.5,
+        lam=None,
+        steps=(1000, 2000),
+    )
+    return SimpleNamespace(**{**base, **kw})  # fmt: skip
+
+
+def test_a_method_name_carries_the_sampler_it_trains_with():
+    curve = _curve()
+    assert curve.split_method("arfm") == ("arfm", False, None)
+    assert curve.split_method("fm+adv") == ("fm", True, None)
+    assert curve.split_method("fm_adv@0.15") == ("fm_adv", False, 0.15)
+    for bad in ("fm@0.2", "fm_adv@0", "fm_adv@x", "fm+adv@0.2", "fm+x"):
+        with pytest.raises(SystemExit, match=r"learning_curve\.py: error"):
+            curve.split_method(bad)
+
+
+def test_a_target_share_reaches_the_sampler_of_the_run():
+    curve = _curve()
+    shared = curve.train_config(_args(), "fm_adv@0.15", 1, 2000, Path("o"))
+    assert (shared.data.sampling, shared.data.sampling_temperature) == ("advantage", "auto")
+    assert shared.data.sampling_target_share == 0.15
+    default = curve.train_config(_args(), "fm_adv", 1, 2000, Path("o"))
+    assert default.data.sampling_target_share == 0.3
+    fixed = curve.train_config(_args(temperature=0.25), "fm+adv", 0, 1000, Path("o"))
+    assert (fixed.data.sampling_temperature, fixed.data.sampling_unit) == (0.25, "episode")
+    assert shared.optim.final_lr == shared.optim.lr  # flat: a checkpoint is a shorter run
