@@ -157,7 +157,7 @@ def test_k_shot_selection_takes_exactly_k_per_task_nested_and_deterministic(tmp_
 
 
 def test_the_fewshot_differences_pair_each_method_with_fm_at_the_same_k():
-    from arfm.bench.fewshot import comparisons
+    from arfm.bench.fewshot import shot_comparisons as comparisons
 
     assert comparisons(("fm", "rwr", "arfm"), (10, 30)) == [
         ("rwr-k30", "fm-k30"), ("arfm-k30", "fm-k30"), ("arfm-k30", "rwr-k30"),

@@ -98,8 +98,7 @@ def test_a_malformed_evaluation_file_is_named_by_the_tables(tmp_path):
 
 
 def test_the_difference_table_pools_suites_and_pairs_the_seeds_both_methods_have():
-    from arfm.bench.multitask import comparisons
-    from arfm.bench.report import difference_table, points
+    from arfm.bench.report import comparisons, difference_table, points
     from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference
 
     assert comparisons(("fm", "rwr", "arfm")) == [("rwr", "fm"), ("arfm", "fm"), ("arfm", "rwr")]

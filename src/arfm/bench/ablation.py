@@ -31,6 +31,7 @@ from arfm.bench.report import (
     paired_seeds,
     points,
     pool,
+    pooled_noise,
 )
 
 if TYPE_CHECKING:
@@ -246,9 +247,10 @@ class Ablation(FirstSuiteProtocol):
         ]
         ran = [a.name for a in arms(cfg.scale) if any(results[suite].get(a.name, {}).values())]
         pairs = [(a, "fm") for a in ran if a != "fm"] if "fm" in ran else []  # every arm vs fm
-        both = {f"σ ∈ {{{', '.join(f'{s:g}' for s in NOISE)}}}": [f"{s:g}" for s in NOISE]}
         lines.append(
-            difference_table(results, [suite], pairs, both, heading=f"Differences ({suite})")
+            difference_table(
+                results, [suite], pairs, pooled_noise(NOISE), heading=f"Differences ({suite})"
+            )
         )
         for grid in ("lambda", "iters"):
             path = plot_ablation(

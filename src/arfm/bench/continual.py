@@ -40,6 +40,7 @@ from arfm.bench import layout, protocols, stages
 from arfm.bench.protocol import Protocol, Report
 from arfm.bench.report import (
     Cell,
+    comparisons,
     markdown_table,
     method_label,
     method_style,
@@ -473,9 +474,7 @@ def difference_table(spec: Spec, results: dict) -> str:
 
     from arfm.eval.metrics import seed_bootstrap_statistic
 
-    methods = spec.methods
-    pairs = [(m, "fm") for m in methods if m != "fm"] if "fm" in methods else []
-    pairs += [("arfm", "rwr")] if {"arfm", "rwr"} <= set(methods) else []
+    pairs = comparisons(spec.methods)
     rows = []
     for seq in spec.sequences:
         stages_ = parse_sequence(seq)

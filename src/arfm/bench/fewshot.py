@@ -25,6 +25,7 @@ from arfm.bench import protocols
 from arfm.bench.protocol import Entry, Protocol, Unit, entries
 from arfm.bench.report import (
     Cell,
+    comparisons,
     difference_table,
     grid_table,
     markdown_table,
@@ -32,6 +33,7 @@ from arfm.bench.report import (
     plot_sr_vs_noise,
     pool,
     pool_seeds,
+    pooled_noise,
 )
 
 if TYPE_CHECKING:
@@ -68,19 +70,14 @@ def cells(results: dict, methods, ks) -> dict[str, dict[str, Cell]]:
     return out
 
 
-_NOISES_TEXT = f"σ ∈ {{{', '.join(f'{s:g}' for s in NOISE)}}}"
-
-
-def comparisons(methods: tuple[str, ...], ks: tuple[int, ...]) -> list[tuple[str, str]]:
-    """The differences table's (unit, reference) pairs: at every k, from the largest, every
-    method against fm at the same k, and arfm against rwr."""
-    pairs = []
-    for k in sorted(ks, reverse=True):
-        if "fm" in methods:
-            pairs += [(f"{m}-k{k}", f"fm-k{k}") for m in methods if m != "fm"]
-        if {"arfm", "rwr"} <= set(methods):
-            pairs.append((f"arfm-k{k}", f"rwr-k{k}"))
-    return pairs
+def shot_comparisons(methods: tuple[str, ...], ks: tuple[int, ...]) -> list[tuple[str, str]]:
+    """The differences table's (unit, reference) pairs: at every k, from the largest, the
+    default comparisons (arfm.bench.report.comparisons) between the methods at that k."""
+    return [
+        (f"{m}-k{k}", f"{ref}-k{k}")
+        for k in sorted(ks, reverse=True)
+        for m, ref in comparisons(methods)
+    ]
 
 
 def fewshot_tables(results: dict, methods, ks, suite: str) -> str:
@@ -89,7 +86,7 @@ def fewshot_tables(results: dict, methods, ks, suite: str) -> str:
     order = [str(k) for k in sorted(ks, reverse=True)]
     avg = cells(results, methods, ks)
     parts = [
-        f"## Few-shot success rate on {suite}, averaged over {_NOISES_TEXT}\n",
+        f"## Few-shot success rate on {suite}, averaged over {next(iter(pooled_noise(NOISE)))}\n",
         grid_table(avg, order, average="average", column_label=lambda k: f"{k}-shot"),
     ]
     header = ["method"] + [f"{k}-shot σ = {s:g}" for k in order for s in NOISE]
@@ -140,7 +137,7 @@ class FewShot(Protocol):
         if path is not None:
             text += f"\n\n![SR against k]({path.name})\n"
         text += difference_table(
-            results, [suite], comparisons(cfg.methods, ks), {_NOISES_TEXT: [f"{s:g}" for s in NOISE]},
+            results, [suite], shot_comparisons(cfg.methods, ks), pooled_noise(NOISE),
             heading=f"Differences at each k ({suite})",
         )  # fmt: skip
         return text + protocols.diagnostics_table(cfg)

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 from arfm.bench import protocols
 from arfm.bench.protocol import Protocol
 from arfm.bench.report import (
+    comparisons,
     difference_table,
     grid_table,
     markdown_table,
@@ -108,13 +109,6 @@ def suite_tables(cfg: BenchConfig, results: dict, noisy: list[str]) -> str:
             grid_table(per, ["0", *noisy], column_label=noise_label),
         ]
     return "\n".join(parts)
-
-
-def comparisons(methods: tuple[str, ...]) -> list[tuple[str, str]]:
-    """(method, reference) pairs the difference table shows: every method against fm (the oracle
-    filter too), and arfm against rwr (adaptive against fixed alpha) when both ran."""
-    pairs = [(m, "fm") for m in methods if m != "fm"] if "fm" in methods else []
-    return pairs + ([("arfm", "rwr")] if {"arfm", "rwr"} <= set(methods) else [])
 
 
 def plot_noise(root: Path, results: dict) -> None:

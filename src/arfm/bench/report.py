@@ -165,6 +165,20 @@ def interval_points(bounds: tuple[float, float]) -> str:
     return f"[{points(bounds[0])}, {points(bounds[1])}]"
 
 
+def comparisons(names: Sequence[str]) -> list[tuple[str, str]]:
+    """The (method, reference) pairs a difference table shows by default: every one of
+    ``names`` against fm (the oracle filter too), and arfm against rwr (adaptive against fixed
+    alpha), among those present."""
+    pairs = [(m, "fm") for m in names if m != "fm"] if "fm" in names else []
+    return pairs + ([("arfm", "rwr")] if {"arfm", "rwr"} <= set(names) else [])
+
+
+def pooled_noise(noise: Sequence[float]) -> dict[str, list[str]]:
+    """A difference table's one setting: every noise level pooled, {"σ ∈ {0, 0.2}": ["0", "0.2"]}."""
+    labels = [f"{s:g}" for s in noise]
+    return {f"σ ∈ {{{', '.join(labels)}}}": labels}
+
+
 def difference_table(
     results: dict,
     suites: Sequence[str],

@@ -37,6 +37,7 @@ from arfm.bench.report import (
     mean_diagnostic,
     method_label,
     pool,
+    pooled_noise,
 )
 from arfm.objectives.registry import get_method
 
@@ -179,10 +180,10 @@ class Sampling(FirstSuiteProtocol):
         text = protocols.head(cfg) + f"Suite {suite}.\n\n"
         text += sampling_table(results[suite], protocols.run_summaries(cfg, suite))
         ran = [d.name for d in draws() if any(results[suite].get(d.name, {}).values())]
-        both = {f"σ ∈ {{{', '.join(f'{s:g}' for s in NOISE)}}}": [f"{s:g}" for s in NOISE]}
         text += difference_table(
-            results, [suite], comparisons(ran), both, heading=f"Differences between arms ({suite})"
-        )
+            results, [suite], comparisons(ran), pooled_noise(NOISE),
+            heading=f"Differences between arms ({suite})",
+        )  # fmt: skip
         path = plot_sampling(Path(cfg.out) / "sampling.png", results[suite])
         if path is not None:
             text += f"\n\n![SR per arm]({path.name})\n"
