@@ -11,8 +11,8 @@ advantage``, episode unit, temperature ``--temperature``), or with ``@SHARE``: a
 actions executed per predicted chunk.
 
 What it is for: choosing the bench's training length, pi0_mini's state-mode settings and the
-sampler's target share on evaluation states the bench does not use, i.e. a length at which ``fm`` has stopped
-improving and the oracle (``fm_oracle``: fm on the clean and pauses demonstrations only) is well
+sampler's target share on evaluation states the bench does not use, i.e. a length at which
+``fm`` has stopped improving and the oracle (``fm_oracle``: fm on the clean and pauses demonstrations only) is well
 above it, with the spread between training seeds shown.
 
 How: one run per (method, seed), trained with a flat learning rate after the warm-up and an EMA

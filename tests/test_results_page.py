@@ -89,7 +89,7 @@ def test_a_bench_folder_is_rebuilt_with_the_configuration_it_recorded(tmp_path):
     assert (
         "--suite" not in flags and "--lam" not in flags and argv[-2:] == ["--report_only", "true"]
     )
-    assert flags["--target_ess"] == "0.8"
+    assert "--target_ess" not in flags  # the preset's: the command the report records
     # run in the root it is given, with --out relative to it (so a report records results/...)
     relative = tool.rebuild_command(folder, tmp_path)
     assert relative[relative.index("--out") + 1] == "f"

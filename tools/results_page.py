@@ -14,7 +14,7 @@ Three steps, each from files alone (no training, no simulation):
    suite (HEADLINE_SOURCES).
 3. Every generated region of the pages is replaced by the section of the file it names::
 
-       <!-- table: results/perturbation-state-go/tables.md § Differences over all suites (goal, object) -->
+       <!-- table: results/perturbation-state-go/tables.md § Fraction of the oracle gap closed -->
        ...
        <!-- end table -->
 
@@ -31,6 +31,7 @@ import argparse
 import difflib
 import json
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -53,8 +54,8 @@ REGION = re.compile(
 
 
 FROZEN = {
-    "sampling-state-go-without-e": "its arms rwr-sample-episode-T1 and fm-sample-frame-T1 are not among "
-    "today's sampling protocol's, so today's report would drop them",
+    "sampling-state-go-without-e": "its arms rwr-sample-episode-T1 and fm-sample-frame-T1 are "
+    "not among today's sampling protocol's, so today's report would drop them",
 }
 """Folders whose tables today's code no longer rebuilds, with the reason: left as committed."""
 
@@ -69,17 +70,14 @@ def rebuild_command(folder: Path, root: Path = ROOT) -> list[str] | None:
         config = json.loads((folder / "results.json").read_text()).get("config", {})
         if "protocol" not in config:
             return None
-        argv = [sys.executable, "-m", "arfm", "bench", "--protocol", config["protocol"]]
-        argv += ["--preset", config["preset"], "--seeds", _join(config["seeds"])]
-        argv += ["--methods", _join(config["methods"]), "--out", _path(folder, root)]
-        for name in ("suite", "sequences", "arms", "lam"):
-            if config.get(name) not in (None, [], ()):
-                value = config[name]
-                argv += [f"--{name}", _join(value) if isinstance(value, list) else str(value)]
-        argv += ["--progress", str(config.get("progress", True)).lower()]
-        if config.get("target_ess") is not None:
-            argv += ["--target_ess", str(config["target_ess"])]
-        return [*argv, "--report_only", "true"]
+        from arfm import config as cfg_io
+        from arfm.bench.config import BenchConfig
+        from arfm.bench.provenance import command_line
+
+        cfg = cfg_io.from_dict(BenchConfig, {**config, "out": _path(folder, root)})
+        bench = shlex.split(command_line(cfg))[2:]  # the options after `arfm bench`
+        return [sys.executable, "-m", "arfm", "bench", *bench, "--progress", "false",
+                "--report_only", "true"]  # fmt: skip
     if (folder / "curve.json").is_file():
         settings = json.loads((folder / "curve.json").read_text())["settings"]
         argv = [sys.executable, str(ROOT / "benchmarks" / "learning_curve.py")]

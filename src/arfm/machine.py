@@ -38,7 +38,8 @@ def describe() -> dict:
 
 def machine_text(record: Mapping) -> str:
     """'2 cores of AMD EPYC 7B13, 1 torch thread, no GPU' (from :func:`describe`)."""
-    parts = [f"{record['cores']} cores of {record['cpu']}"]
+    cores = record["cores"]
+    parts = [f"{cores} core{'s' if cores != 1 else ''} of {record['cpu']}"]
     threads = record.get("torch_threads")
     if threads is not None:
         parts.append(f"{threads} torch thread{'s' if threads != 1 else ''}")

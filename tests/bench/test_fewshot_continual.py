@@ -128,6 +128,15 @@ def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_pat
     }
     d, low, high = seed_bootstrap_statistic(cells["arfm"], cells["fm"], lambda sr: sr.mean(-1))
     assert d == pytest.approx(7 / 12 - 1 / 2)
+    # NBT: how far G fell from after stage 1 to after stage 2 (columns 0 and 1), clipped at 0
+    import numpy as np
+
+    def nbt(sr):
+        return np.maximum(0.0, sr[..., 0] - sr[..., 1])
+
+    n_d, n_low, n_high = seed_bootstrap_statistic(cells["arfm"], cells["fm"], nbt)
+    assert n_d == pytest.approx(0.0 - 0.5)
+    assert f"| {points(n_d)} [{points(n_low)}, {points(n_high)}] | 2 |" in row
     assert f"| +8.3 [{points(low)}, {points(high)}] | -50.0 [" in row and row.endswith("| 2 |")
 
 

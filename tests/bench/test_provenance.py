@@ -51,6 +51,8 @@ def test_the_command_line_leaves_out_the_defaults():
     assert provenance.command_line(chains) == (
         "arfm bench --protocol continual --preset ci --sequences 'G2>G1+O1' --seeds 0 --out 'a b'"
     )
+    some = BenchConfig(protocol="sampling", preset="ci", seeds=(0,), out="s", arms=("fm", "fm_adv"))
+    assert provenance.command_line(some).endswith("--seeds 0 --arms fm,fm_adv --out s")
 
 
 def _summary(path, **fields):
@@ -101,3 +103,31 @@ def test_the_machine_record_says_what_the_process_runs_on():
     assert (record["gpu"] != "") == torch.cuda.is_available()
     text = machine_text({"cpu": "X", "cores": 16, "torch_threads": 4, "gpu": "NVIDIA H100"})
     assert text == "16 cores of X, 4 torch threads, GPU NVIDIA H100"
+    one = machine_text({"cpu": "X", "cores": 1, "torch_threads": None, "gpu": ""})
+    assert one == "1 core of X, no GPU"  # torch not imported: no thread count
+
+
+def test_a_summary_records_the_machine_only_for_training_done_in_its_process(tmp_path):
+    from arfm.bench.protocols import summarise_run
+
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"step": s, "time/step_s": 0.1 * s, "train/loss_mean": 1.0} for s in range(1, 11)]
+    (run / "train_log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    reused = summarise_run(run, tmp_path / "a.json")
+    assert "machine" not in reused and reused["train_seconds"] == pytest.approx(5.5)
+    assert (reused["steps"], reused["window"]) == (10, "steps 10-10")
+    trained = summarise_run(run, tmp_path / "b.json", machine=True)
+    assert trained["machine"] == describe()
+    # written once: a later call reads it back, whatever it is asked
+    assert summarise_run(run, tmp_path / "a.json", machine=True) == reused
+
+
+def test_the_section_says_what_a_cell_of_the_protocol_pools():
+    pooled = {"s": {"m": {"0": {"successes": 1, "n": 4, "seed_srs": [0.25]}}}}
+    chains = BenchConfig(protocol="continual", preset="ci", seeds=(0,), out="c")
+    assert "(one method after one stage, on one suite, its seeds pooled" in provenance.section(
+        chains, pooled, [], []
+    )
+    units = BenchConfig(protocol="fewshot", preset="ci", seeds=(0,), out="f")
+    assert "(one method, suite and noise level, its" in provenance.section(units, pooled, [], [])

@@ -136,7 +136,7 @@ def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questio
 
 def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tmp_path):
     from arfm.bench.report import points, seed_cells
-    from arfm.eval.metrics import seed_bootstrap_difference
+    from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference
 
     cfg = BenchConfig(
         protocol="sampling", preset="ci", seeds=(0, 1), out=str(tmp_path),
@@ -159,6 +159,9 @@ def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tm
     # (11 - 2) / 16 = +56.25 points (+56.3, halves away from zero), paired seed bootstrap
     assert row.startswith("| σ ∈ {0, 0.2} | fm_adv − fm | +56.3 |")
     assert row.endswith(f"| [{points(low)}, {points(high)}] | 2 |")
+    # episodes independent: Newcombe's interval on 11/16 against 2/16
+    n_low, n_high = newcombe_interval(11, 16, 2, 16)
+    assert f"| +56.3 | [{points(n_low)}, {points(n_high)}] |" in row
 
 
 @pytest.mark.slow
@@ -194,7 +197,7 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
     assert "train/sampled_frac" not in json.loads(uniform.read_text().splitlines()[0])
 
 
-def test_report_only_with_arms_tables_those_arms_alone(tmp_path):
+def test_report_only_with_arms_tables_those_arms_alone(tmp_path, capsys):
     import argparse
 
     from arfm.bench import cli
@@ -221,3 +224,9 @@ def test_report_only_with_arms_tables_those_arms_alone(tmp_path):
     assert "| σ ∈ {0, 0.2} | fm_adv − fm | +50.0 |" in chosen  # 6/8 − 2/8
     config = json.loads((tmp_path / "results.json").read_text())["config"]
     assert config["arms"] == ["fm", "fm_adv"]  # so that the results page rebuilds the same
+    # the protocols whose tables are of every unit refuse it, naming why
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    argv = ["--protocol", "perturbation", "--preset", "ci", "--out", str(tmp_path)]
+    assert cli.run(parser.parse_args([*argv, "--report_only", "true", "--arms", "fm"])) == 2
+    assert "the perturbation tables are of the whole protocol" in capsys.readouterr().err

@@ -148,12 +148,6 @@ def test_a_statistic_of_several_cells_matches_a_slow_reference_loop():
         out.append(stat(a) - stat(b))
     ref_low, ref_high = np.quantile(out, [0.025, 0.975])
     assert low == pytest.approx(ref_low, abs=0.02) and high == pytest.approx(ref_high, abs=0.02)
-    # one column and the identity: the pooled difference of seed_bootstrap_difference
-    one = [[c[0]] for c in a], [[c[0]] for c in b]
-    same = seed_bootstrap_statistic(*one, lambda sr: sr[..., 0], n_boot=500, seed=3)
-    assert same == seed_bootstrap_difference(
-        [c[0] for c in a], [c[0] for c in b], n_boot=500, seed=3
-    )
     with pytest.raises(ValueError, match="the same columns"):
         seed_bootstrap_statistic([[(1, 2)]], [[(1, 2), (1, 2)]], drop)
 

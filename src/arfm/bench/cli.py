@@ -26,7 +26,7 @@ class BenchAction:
     dry_run: bool = False
     """List what would run and what is done."""
     report_only: bool = False
-    """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); with --arms, the tables of those arms alone."""
+    """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); sampling with --arms: the tables of those arms alone."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,6 +56,11 @@ def run(args: argparse.Namespace) -> int:
                 raise FileNotFoundError(
                     f"--report_only: {cfg.out} holds no bench evaluations (no {cfg.out}/eval); "
                     "give the --out of a bench run, or its results/ copy"
+                )
+            if cfg.arms and not cfg.definition.arm_tables:
+                raise ValueError(
+                    f"--report_only --arms: the {cfg.protocol} tables are of the whole protocol "
+                    "(the units not evaluated are listed as missing); leave out --arms"
                 )
             protocols.check_run_lengths(cfg)
         path = protocols.write_tables(cfg, None, arms=True) if report else protocols.run_bench(cfg)

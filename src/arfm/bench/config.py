@@ -43,7 +43,7 @@ class BenchConfig:
     sequences: tuple[str, ...] = ()
     """continual: stage sequences instead of the preset's, comma-separated, e.g. L30>L15+G15,L10>L5+G5>L2+G2+O2 (suite letters L, G, O and demonstrations per task)."""
     arms: tuple[str, ...] = ()
-    """Only these runs of the protocol, comma-separated, by the names --dry_run lists (e.g. fm-sample-episode-T0.5, arfm-lam0.5, rwr-k10; empty: every run of --methods), to run the ones that matter first or split a protocol between processes; not for continual. Tables list the others as missing (with --report_only: tables of these arms alone)."""
+    """Only these runs of the protocol, comma-separated, by the names --dry_run lists (e.g. fm-sample-episode-T0.5, arfm-lam0.5, rwr-k10; empty: every run of --methods), to run the ones that matter first or split a protocol between processes; not for continual. Tables list the others as missing (sampling with --report_only: tables of these arms alone)."""
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:

@@ -329,8 +329,8 @@ def run_chain(spec: Spec, jobs: int, seq: str, method: str, seed: int, paths: li
         for i, stage in enumerate(stages_):
             run_ = run_dir(spec.root, seq, method, seed, i)
             cfg = stages.in_job(stage_config(spec, stage, seed, init), jobs)
-            stages.stage_train(cfg, stage_data(spec.root, stage), method, run_)
-            protocols.summarise_run(run_, summary_path(spec.root, seq, method, seed, i), True)
+            trained = stages.stage_train(cfg, stage_data(spec.root, stage), method, run_)
+            protocols.summarise_run(run_, summary_path(spec.root, seq, method, seed, i), trained)
             init = str(run_)
             for suite, path in paths[i].items():
                 if path.is_file():
@@ -595,6 +595,7 @@ class Continual(Protocol):
 
     name = "continual"
     noise = (NOISE,)
+    cell = "one method after one stage, on one suite"
 
     def default_methods(self) -> tuple[str, ...]:
         """Every method but the oracle filter, which is undefined where a stage's first k

@@ -13,8 +13,8 @@ from arfm.core.settings import AlphaSolverConfig
 BENCH_LAM = 10.0
 """ARFM's lambda on the losses of the `bench` training preset, calibrated from training
 diagnostics alone, (4e^2 - 2e) sigma_L^2 / sigma_R of a calibration run, so that alpha* is on
-average RWR's fixed alpha = 1 (results/perturbation-state-go-without-e/lambda_calibration.json, docs/benchmark.md); the
-paper's 5e-4 would pin alpha* at alpha_min there."""
+average RWR's fixed alpha = 1 (results/perturbation-state-go-without-e/lambda_calibration.json,
+docs/benchmark.md); the paper's 5e-4 would pin alpha* at alpha_min there."""
 DEMO_PRESET_LAM = 1.0
 """ARFM's lambda for the bench presets that train with the `demo` training preset."""
 BENCH_STEPS = 4000
@@ -151,8 +151,8 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         ablation_iters=(1, 5, 20),
     ),
     # state-go4k's data and evaluation at 8000 steps and 10 actions per chunk: the setting of the
-    # comparison in results/perturbation-state-go-without-e and results/perturbation-state-go, chosen before the weighted methods' and
-    # the sampler's learning curves were measured.
+    # comparison in results/perturbation-state-go-without-e and results/perturbation-state-go,
+    # chosen before the weighted methods' and the sampler's learning curves were measured.
     "state-go": BenchPreset(
         suites=("goal", "object"),
         episodes_per_task=35,
@@ -161,8 +161,9 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         steps=8000,
         lam=BENCH_LAM,
         eval_episodes_per_task=20,
-        not_the_setting="results/perturbation-state-go-without-e and results/perturbation-state-go were run with it (8000 steps, 10 "
-        "actions per chunk), before the bench setting was measured",
+        not_the_setting="results/perturbation-state-go-without-e and results/perturbation-state-go "
+        "were run with it (8000 steps, 10 actions per chunk), before the bench setting was "
+        "measured",
     ),
     # Pixels mode: the demo's four goal tasks with the cameras as the policy's input, 64 px (the
     # pixels policy's size), the bench-pixels training preset at 4000 steps of batch 32 (as many

@@ -77,6 +77,10 @@ class Protocol:
     """The --protocol name."""
     noise: tuple[float, ...]
     """Action-noise sigmas every unit is evaluated at."""
+    cell: str = "one method, suite and noise level"
+    """What one cell of its tables pools the seeds of (the report's "How this was run")."""
+    arm_tables: bool = False
+    """Whether its tables can be of some of its units alone (``--report_only --arms``)."""
 
     def default_methods(self) -> tuple[str, ...]:
         """--methods when none are given: every method registered."""

@@ -262,8 +262,8 @@ def run_unit(
     """Train one (suite, arm, seed) and evaluate it at every noise level (the lock keeps two
     benches sharing an --out from doing it twice)."""
     with OutputLock(next(iter(paths.values())).parent, "arfm bench (evaluation)"):
-        stages.stage_train(dc, data, method, run)
-        summarise_run(run, summary, machine=True)
+        trained = stages.stage_train(dc, data, method, run)
+        summarise_run(run, summary, machine=trained)  # the machine only of training done here
         stages.evaluate_run(dc, run, paths)
 
 
@@ -280,8 +280,8 @@ def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
     """The small record of a training run kept beside its evaluations (and in results/): its
     length, over the last 10% of its steps the mean of each diagnostic it logged, the time of
     its steps (their median and their sum, without start-up and checkpoints) and, with
-    ``machine`` (in the process that trained it), the machine (arfm.machine). Written once;
-    None when the run has no log."""
+    ``machine`` (by the process that has just trained it), the machine (arfm.machine). Written
+    once; None when the run has no log."""
     if path.is_file():
         return json.loads(path.read_text())
     if not (run / "train_log.jsonl").is_file():

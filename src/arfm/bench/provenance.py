@@ -36,6 +36,8 @@ def command_line(cfg: BenchConfig) -> str:
         parts.append(f"--lam {cfg.lam:g}" if isinstance(cfg.lam, float) else f"--lam {cfg.lam}")
     if cfg.target_ess not in (None, cfg.scale.target_ess):
         parts.append(f"--target_ess {cfg.target_ess:g}")
+    if cfg.arms:
+        parts.append(f"--arms {','.join(cfg.arms)}")
     parts.append(f"--out {shlex.quote(cfg.out)}")
     return " ".join(parts)
 
@@ -69,8 +71,8 @@ def section(
     if found:
         per_seed = [c["n"] // max(1, len(c["seed_srs"])) for c in found]
         lines[0] += (
-            f"; {_span([c['n'] for c in found])} evaluation episodes per cell (one method, suite "
-            f"and noise level, its seeds pooled; {_span(per_seed)} per seed)"
+            f"; {_span([c['n'] for c in found])} evaluation episodes per cell "
+            f"({cfg.definition.cell}, its seeds pooled; {_span(per_seed)} per seed)"
         )
     records = [json.loads(p.read_text()) for p in summaries]
     if records:

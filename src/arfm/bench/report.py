@@ -206,9 +206,9 @@ def difference_table(
         "the second's in points, episodes of all suites and seeds pooled. Newcombe: the 95% "
         "interval that treats episodes as independent; seed bootstrap: the 95% percentile "
         "interval of a bootstrap over training seeds (seed k of both paired) and their episodes, "
-        "which carries the spread between seeds (arfm.eval.metrics); with 3 seeds it still "
-        "understates that spread (3 seeds give 10 distinct draws; a percentile bootstrap over "
-        "n clusters shrinks their variance by (n - 1) / n).\n\n"
+        "which carries the spread between seeds (arfm.eval.metrics); with few seeds it still "
+        "understates that spread (a percentile bootstrap over n clusters shrinks their variance "
+        "by (n - 1) / n, and 3 seeds give 10 distinct draws).\n\n"
         + markdown_table(
             ["noise", "difference", "points", "Newcombe", "seed bootstrap", "seeds"], rows
         )

@@ -170,6 +170,7 @@ class Sampling(FirstSuiteProtocol):
 
     name = "sampling"
     noise = NOISE
+    arm_tables = True  # its table lists the arms it has results of
 
     def units(self, cfg: BenchConfig) -> list[Entry]:
         return entries(draws(), cfg.methods)  # --methods splits the arms, as in the ablation

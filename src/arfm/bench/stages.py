@@ -393,7 +393,9 @@ def trained(run: Path, steps: int) -> bool:
         return False
 
 
-def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> None:
+def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> bool:
+    """Train (or resume) the run in ``out`` to ``cfg.steps``; False where a checkpoint at that
+    length is there already and nothing was trained."""
     from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
     from arfm.train.loop import Trainer
 
@@ -402,12 +404,13 @@ def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> None
         ckpt = resolve_checkpoint(out)
         if checkpoint_step(ckpt) >= cfg.steps:
             say(f"train {method}: reusing {ckpt}")
-            return
+            return False
         resume = True
     except FileNotFoundError:
         pass
     say(f"training {method} ({cfg.steps} steps{', resuming' if resume else ''}) in {out}")
     Trainer(train_config(cfg, data, method, out), resume=resume, progress=cfg.progress).fit()
+    return True
 
 
 def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> dict[str, dict]:
