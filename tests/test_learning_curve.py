@@ -1,21 +1,15 @@
 """benchmarks/learning_curve.py's method names and the runs they configure."""
 
-import importlib.util
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.scripts import load_script
 
 
 def _curve():
-    spec = importlib.util.spec_from_file_location(
-        "learning_curve", ROOT / "benchmarks" / "learning_curve.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/learning_curve.py")
 
 
 def _args(**kw):

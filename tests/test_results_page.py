@@ -1,20 +1,12 @@
 """docs/results.md's tables are what tools/results_page.py builds from the committed results."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.scripts import load_script
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location(
-        "results_page", ROOT / "tools" / "results_page.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("tools/results_page.py")
 
 
 TABLES = """# arfm bench: x

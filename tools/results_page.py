@@ -149,7 +149,7 @@ def headline(root: Path) -> str | None:
         pool_seeds,
     )
 
-    results, seeds_of, notes = {}, {}, []
+    results, cells, notes = {}, {}, []
     for suite, folder in HEADLINE_SOURCES.items():
         evals = root / folder / "eval" / suite
         files = {  # method -> seed -> its evaluation files, one per noise level
@@ -163,10 +163,13 @@ def headline(root: Path) -> str | None:
         ]  # fmt: skip
         if not seeds:
             continue
-        seeds_of[suite] = seeds
-        results[suite] = {  # method -> noise file -> {seed: result}
+        by = {  # method -> noise file -> {seed: result}
             m: {n: {s: json.loads((evals / m / s / n).read_text()) for s in seeds} for n in noises}
             for m in HEADLINE_METHODS
+        }
+        results[suite] = by
+        cells[suite] = {  # method -> its SR pooled over the noise levels and seeds
+            m: pool_seeds([[by[m][n][s] for n in sorted(noises)] for s in seeds]) for m in by
         }
         sigmas = ", ".join(sorted(n.removeprefix("noise").removesuffix(".json") for n in noises))
         notes.append(f"{suite}: {len(seeds)} seed(s), σ ∈ {{{sigmas}}} (`{folder}`)")
@@ -178,11 +181,7 @@ def headline(root: Path) -> str | None:
     for m in HEADLINE_METHODS:
         row = [method_label(m) + (" (recipe)" if m == HEADLINE_METHODS[0] else "")]
         for suite, by in results.items():
-            cells = {
-                x: pool_seeds([[by[x][n][s] for n in sorted(by[x])] for s in seeds_of[suite]])
-                for x in (m, "fm", "fm_oracle")
-            }
-            lo, hi, cell = cells["fm"].sr, cells["fm_oracle"].sr, cells[m]
+            lo, hi, cell = cells[suite]["fm"].sr, cells[suite]["fm_oracle"].sr, cells[suite][m]
             d = None if m == "fm" else difference(results, [suite], m, "fm", sorted(by[m]))
             row += [
                 cell.text(),

@@ -21,16 +21,13 @@ if TYPE_CHECKING:
 def command_line(cfg: BenchConfig) -> str:
     """The `arfm bench` command that runs (or resumes) this configuration, with the options
     that differ from their defaults."""
-    from arfm.bench.config import BenchConfig
-
-    default = BenchConfig(protocol=cfg.protocol, preset=cfg.preset)
     parts = ["arfm bench", f"--protocol {cfg.protocol}", f"--preset {cfg.preset}"]
     if cfg.suite:
         parts.append(f"--suite {cfg.suite}")
     if cfg.sequences:
         parts.append(f"--sequences {shlex.quote(','.join(cfg.sequences))}")
     parts.append(f"--seeds {','.join(map(str, cfg.seeds))}")
-    if tuple(cfg.methods) != tuple(default.methods):
+    if tuple(cfg.methods) != tuple(cfg.definition.default_methods()):
         parts.append(f"--methods {','.join(cfg.methods)}")
     if cfg.lam is not None:
         parts.append(f"--lam {cfg.lam:g}" if isinstance(cfg.lam, float) else f"--lam {cfg.lam}")
