@@ -75,6 +75,10 @@ _SUBCOMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Ru
         "label every frame of a dataset: dense rewards, return-to-go, advantages",
         *_lazy("arfm.rewards.cli"),
     ),
+    "resample": (
+        "copy a labelled dataset with its episodes repeated by advantage, for uniform samplers",
+        *_lazy("arfm.data.cli"),
+    ),
     "collect": (
         "record scripted Meta-World demonstrations as a LeRobotDataset",
         *_lazy("arfm.envs.cli"),

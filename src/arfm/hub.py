@@ -19,6 +19,7 @@ HF_HUB_CACHE (HF_HOME/hub), HF_LEROBOT_HOME (HF_HOME/lerobot).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 #: The dataset revision LeRobot 0.6.1 downloads (lerobot.datasets.dataset_metadata.CODEBASE_VERSION).
@@ -109,3 +110,22 @@ def resolve_dataset(repo_id: str) -> Path:
         f"does not download: fetch it first with `hf download {repo_id} --repo-type dataset "
         f"--local-dir {local}`, or pass its folder as --dataset.root DIR"
     )
+
+
+@dataclass(frozen=True)
+class DatasetSource:
+    """A dataset named on the command line as lerobot-train names it (``--dataset.root``,
+    ``--dataset.repo_id``)."""
+
+    root: str = ""
+    """Root folder of the LeRobotDataset v3.0 (the one holding meta/info.json), as lerobot-train's --dataset.root; --dataset is a shorter spelling."""
+    repo_id: str = ""
+    """The dataset's hub id, as lerobot-train names it; without --dataset.root it is found offline in $HF_LEROBOT_HOME/ID or a hub cache (never downloaded)."""
+
+    def path(self) -> Path:
+        """The root folder: ``root``, else where ``repo_id`` is on disk (:func:`resolve_dataset`)."""
+        if self.root:
+            return Path(self.root)
+        if not self.repo_id:
+            raise ValueError("give --dataset.root DIR (or --dataset.repo_id ID of a local dataset)")
+        return resolve_dataset(self.repo_id)

@@ -387,6 +387,22 @@ def read_episode(
     return out
 
 
+def episode_rows(meta: DatasetMeta, ep: EpisodeMeta) -> pa.Table:
+    """Every stored column of one episode's frames (images as stored, no video), in ``index``
+    order, with the data file's schema (and its metadata)."""
+    path = meta.root / ep.data_file
+    with _reading(path, f"the rows of episode {ep.episode_index}"):
+        pf = pq.ParquetFile(path)
+        table = pf.read_row_groups(_row_groups_overlapping(pf, ep.from_index, ep.to_index))
+    index = table.column("index").to_numpy()
+    rows = np.flatnonzero((index >= ep.from_index) & (index < ep.to_index))
+    if len(rows) != ep.length:
+        raise DatasetError(
+            f"{path} holds {len(rows)} of episode {ep.episode_index}'s {ep.length} frames"
+        )
+    return table.take(pa.array(rows)).sort_by("index")
+
+
 def read_columns(meta: DatasetMeta, keys: Sequence[str]) -> dict[str, np.ndarray]:
     """Non-image columns of the whole dataset, in ascending ``index`` order: name -> [N, ...]."""
     _check_keys(meta, keys, "dataset")

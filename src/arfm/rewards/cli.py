@@ -5,18 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from arfm import config
+from arfm.hub import DatasetSource
 from arfm.rewards.config import LabelConfig
-
-
-@dataclass(frozen=True)
-class DatasetSource:
-    root: str = ""
-    """Root folder of the LeRobotDataset v3.0 (the one holding meta/info.json), as lerobot-train's --dataset.root; --dataset is a shorter spelling."""
-    repo_id: str = ""
-    """The dataset's hub id, as lerobot-train names it; without --dataset.root it is found offline in $HF_LEROBOT_HOME/ID or a hub cache (never downloaded)."""
 
 
 @dataclass(frozen=True)
@@ -34,16 +26,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     config.add_arguments(parser, LabelConfig, defaults=LabelConfig())
 
 
-def _dataset_root(source: DatasetSource) -> Path:
-    if source.root:
-        return Path(source.root)
-    if not source.repo_id:
-        raise ValueError("give --dataset.root DIR (or --dataset.repo_id ID of a local dataset)")
-    from arfm.hub import resolve_dataset
-
-    return resolve_dataset(source.repo_id)
-
-
 def run(args: argparse.Namespace) -> int:
     """Label the dataset, write its side table, summary and plots, print a short report."""
     from arfm.data.episodes import DatasetError
@@ -59,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         source = config.build(LabelSource, args).dataset
-        root = _dataset_root(source)
+        root = source.path()
         cfg = config.apply_arguments(LabelConfig(), args)
         result = label_dataset(root, cfg, repo_id=source.repo_id or None, on_inputs=show_inputs)
     except (DatasetError, FileNotFoundError, ValueError, OutputBusyError) as err:

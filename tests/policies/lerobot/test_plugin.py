@@ -90,6 +90,27 @@ def test_lerobot_train_runs_arfm_through_the_plugin(camera_dataset, tmp_path):
     assert loaded.image_size == 32 and loaded.suite is None
 
 
+@pytest.mark.slow
+def test_lerobot_train_trains_on_a_resampled_dataset(camera_dataset, tmp_path):
+    """The sampler's route into lerobot-train: `arfm resample` writes a dataset LeRobot's own
+    loader reads, and the plugin finds every drawn frame's advantage in its re-indexed labels
+    (arfm on it is arfm_adv; fm on it, or a stock policy, is fm_adv)."""
+    from arfm.data.resample import ResampleConfig, resample_dataset
+
+    root = tmp_path / "adv"
+    r = resample_dataset(camera_dataset, root, ResampleConfig(scale=3.0), progress=False)
+    assert r.frames != r.source_frames
+    env = dict(os.environ, HF_HUB_OFFLINE="1", PYTHONPATH=os.getcwd())
+    proc = subprocess.run(
+        tiny_cli(root, tmp_path / "run", steps=2), capture_output=True, text=True, env=env,
+        timeout=600,
+    )  # fmt: skip
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    steps = re.findall(r"step:(\d+) .*?arfm_alpha:([\d.]+)", log)
+    assert [int(s) for s, _ in steps] == [1, 2], log[-3000:]
+
+
 def test_plugin_forward_weights_by_arfm(camera_dataset):
     """The plugin's forward is sum_i w_i L_i with ARFM's weights, from the same losses as the
     unweighted reduction="none" path (same seed => same noise and time draws)."""
