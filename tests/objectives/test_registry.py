@@ -11,6 +11,7 @@ from arfm.objectives.registry import (
     PAPER_METHODS,
     get_method,
     method_names,
+    plugin_method_error,
 )
 
 LEROBOT_METHODS = method_names("lerobot")
@@ -53,10 +54,14 @@ def test_the_specs_say_where_a_method_runs():
     assert "fm_oracle" in LEROBOT_METHODS and "fm_oracle" not in PLUGIN_METHODS
     assert all(spec.summary for spec in METHODS.values())
     assert get_method("recap").policy == "recap" and "recap" not in LEROBOT_METHODS
-    for name in ("fm_adv", "arfm_adv"):  # the sampler's methods: train and bench, not the plugin
+    for name, base in (("fm_adv", "fm"), ("arfm_adv", "arfm")):
+        # the sampler's methods: train and bench; inside lerobot-train as a resampled dataset
         spec = get_method(name)
         assert dict(spec.data)["sampling"] == "advantage" and name in LEROBOT_METHODS
         assert name not in PLUGIN_METHODS
+        told = plugin_method_error("policy.arfm.method", name)
+        assert "arfm resample" in told and f"then {base} on DATA-adv" in told
+    assert "arfm resample" not in plugin_method_error("--method", "reinbot")
     with pytest.raises(ValueError, match="unknown method 'ppo'; the methods are fm, fm_oracle"):
         get_method("ppo")
 

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"wrote {target.out}: {r.episodes} episodes, {r.frames} frames "
         f"(from {r.source_episodes} episodes, {r.source_frames} frames; scale {r.scale:g}; "
-        f"{r.left_out} episodes left out, the sampler all but never draws them)"
+        f"{r.left_out} episodes left out: their rate rounds to no copy)"
     )
     print(
         f"sampler: T = {r.temperature:.3g}, drawing from {r.effective_share:.2f} of the frames; "

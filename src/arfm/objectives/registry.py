@@ -45,8 +45,8 @@ class MethodSpec:
     """Available with LeRobot's policies (arfm train --policy.type lerobot:..., the lerobot-train
     plugin)."""
     plugin: bool = True
-    """Available inside lerobot-train (which reads LeRobot's data loader: no profile selection,
-    no advantage sampling)."""
+    """Available inside lerobot-train (which reads LeRobot's data loader: no profile selection;
+    advantage sampling only as data, ``arfm resample``)."""
     data: tuple[tuple[str, Any], ...] = ()
     """DataConfig fields the method sets (advantage sampling), as (name, value) pairs; they
     replace the run's own values of those fields."""
@@ -178,6 +178,22 @@ def method_names(route: str = "train") -> tuple[str, ...]:
     if route not in ("lerobot", "plugin"):
         raise ValueError(f"route must be train, lerobot or plugin, got {route!r}")
     return tuple(m for m, s in METHODS.items() if getattr(s, route))
+
+
+def plugin_method_error(option: str, name: str) -> str:
+    """The message for ``option`` naming ``name``, which is not a plugin method: the plugin's
+    methods, and for a sampler method the way in (its sampler as a resampled dataset)."""
+    text = f"{option} must be one of {', '.join(method_names('plugin'))}, got {name!r}"
+    spec = METHODS.get(name)
+    if spec is not None and dict(spec.data).get("sampling") == "advantage":
+        # the objective the sampler method trains with (NAME_adv: NAME), fm for a plugin-less one
+        base = name.removesuffix("_adv")
+        base = base if base in method_names("plugin") else "fm"
+        text += (
+            f"; inside lerobot-train {name}'s sampler comes as data: `arfm resample --dataset "
+            f"DATA --out DATA-adv`, then {base} on DATA-adv (docs/lerobot.md)"
+        )
+    return text
 
 
 def check_methods(names, option: str = "--methods") -> None:

@@ -14,7 +14,7 @@ from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.core.settings import LEROBOT_SOLVER
-from arfm.objectives.registry import get_method, method_names
+from arfm.objectives.registry import get_method, method_names, plugin_method_error
 
 SOLVER = LEROBOT_SOLVER  # the defaults, written once there
 
@@ -55,8 +55,8 @@ def run(args: argparse.Namespace) -> int:
         print("arfm lerobot-plugin: error: give SRC and DST", file=sys.stderr)
         return 2
     if opts.method not in method_names("plugin"):
-        print(f"arfm lerobot-plugin: error: --method must be one of "
-              f"{', '.join(method_names('plugin'))}", file=sys.stderr)  # fmt: skip
+        print(f"arfm lerobot-plugin: error: {plugin_method_error('--method', opts.method)}",
+              file=sys.stderr)  # fmt: skip
         return 2
     if get_method(opts.method).advantages and not opts.labels:
         print(f"arfm lerobot-plugin: error: --method {opts.method} needs --labels DATA_ROOT "

@@ -17,7 +17,7 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
 from arfm.core.settings import LEROBOT_SOLVER, AlphaSolverConfig
-from arfm.objectives.registry import get_method, method_names
+from arfm.objectives.registry import get_method, method_names, plugin_method_error
 from arfm.objectives.settings import RWRConfig
 
 SECTION = "arfm"
@@ -43,10 +43,7 @@ class PluginObjective:
 
     def __post_init__(self) -> None:
         if self.method not in method_names("plugin"):
-            raise ValueError(
-                f"policy.arfm.method must be one of {', '.join(method_names('plugin'))}, got "
-                f"{self.method!r}"
-            )
+            raise ValueError(plugin_method_error("policy.arfm.method", self.method))
 
     def check_labels(self) -> None:
         """rwr and arfm need labels (checked by the policy config, not here: the section's
