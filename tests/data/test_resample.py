@@ -206,3 +206,16 @@ def test_cli_writes_the_dataset_and_reports_the_distance(labelled, tmp_path, cap
     assert record["scale"] == 2.0 and f"{record['frames']} frames" in text
     assert main(argv) == 2
     assert "exists already" in capsys.readouterr().err
+
+
+def test_arfm_train_notes_advantage_sampling_on_a_resampled_dataset(labelled, tmp_path):
+    from arfm.train.cli import resampled_note
+    from arfm.train.config import DataConfig, TrainConfig
+
+    out = tmp_path / "adv"
+    resample_dataset(labelled, out, ResampleConfig(scale=2.0), progress=False)
+    twice = TrainConfig(data=DataConfig(dataset=str(out), sampling="advantage"))
+    assert "samples twice" in resampled_note(twice)
+    assert resampled_note(TrainConfig(data=DataConfig(dataset=str(out)))) is None
+    on_source = TrainConfig(data=DataConfig(dataset=str(labelled), sampling="advantage"))
+    assert resampled_note(on_source) is None

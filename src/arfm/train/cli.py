@@ -167,6 +167,22 @@ def replayed_config(command: TrainCommand, args: argparse.Namespace) -> TrainCon
     return cfg_io.apply_arguments(load_config(path), args)
 
 
+def resampled_note(config) -> str | None:
+    """A note for a run that samples by advantage from a dataset `arfm resample` wrote, whose
+    uniform draws are that sampler's already (None otherwise)."""
+    from arfm.data.resample import RESAMPLE_FILE
+
+    if config.data.sampling != "advantage" or not config.data.dataset:
+        return None
+    if not (Path(config.data.dataset) / RESAMPLE_FILE).is_file():
+        return None
+    return (
+        f"{config.data.dataset} was resampled by advantage (arfm resample): uniform draws from it "
+        "are the sampler's already, so advantage sampling on it samples twice, more sharply; fm "
+        "on it is fm_adv, arfm arfm_adv"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from arfm.io import SymlinkRefused
     from arfm.train.checkpoint import CheckpointWriteError
@@ -183,6 +199,9 @@ def run(args: argparse.Namespace) -> int:
             else f"the default for {config.policy_name}"
         )
         print(f"arfm train: preset {config.preset} ({how})", file=sys.stderr)
+        note = resampled_note(config)
+        if note:
+            print(f"arfm train: note: {note}", file=sys.stderr)
         trainer = Trainer(config, resume=command.resume, progress=command.progress)
         out = trainer.fit()
     except (
