@@ -91,6 +91,8 @@ def test_uniform_draws_from_the_result_follow_the_sampler(labelled, tmp_path):
     assert counts.tolist() == [r.copies[e.episode_index] for e in src.episodes]
     assert dst.total_frames == sum(counts[e.episode_index] * e.length for e in src.episodes)
     assert r.left_out == int((counts == 0).sum()) and r.episodes == len(dst.episodes)
+    for name in ("stats.json", "tasks.parquet"):  # normalised and named as the source
+        assert (out / "meta" / name).read_bytes() == (labelled / "meta" / name).read_bytes()
 
     # The sampler's distribution over the source's frames, from the labels directly ...
     cols = read_columns(src, ["task_index", "episode_index"])

@@ -16,8 +16,8 @@ The copies are written without re-encoding anything: each is a new episode whose
 states, actions and stored images of the source's rows) carry new ``index`` and
 ``episode_index`` values, and whose row in ``meta/episodes`` points to the source's own video
 segment (same file, same start time). Videos are hard-linked from the source where the file
-system allows it, else copied. Tasks and normalisation statistics are the source's (the policy
-normalises as it would on the source). The labels and the collector's record follow, re-indexed
+system allows it, else copied. Tasks, normalisation statistics and the other files of ``meta/``
+are the source's (the policy normalises as it would on the source). The labels and the collector's record follow, re-indexed
 (:mod:`arfm.data.reindex`), so ``arfm train`` and the ``lerobot-train`` plugin read the result as
 any labelled dataset. ``meta/arfm_resample.json`` records the temperature, the share, the scale,
 the distance and every source episode's count.
@@ -41,6 +41,7 @@ import pyarrow.parquet as pq
 
 from arfm.data import reindex
 from arfm.data.episodes import (
+    COLLECTION_FILE,
     DatasetError,
     DatasetMeta,
     episode_rows,
@@ -231,9 +232,12 @@ def resample_dataset(
         bar.close()
         _write_episodes(source, plan, data_files, tmp)
         videos_copied = _place_videos(source, meta, tmp, cfg.videos)
-        for name in ("tasks.parquet", "stats.json"):
-            if (source / "meta" / name).is_file():
-                shutil.copy2(source / "meta" / name, tmp / "meta" / name)
+        # tasks, statistics and whatever else LeRobot keeps there, as they are; info.json and
+        # arfm's own records are written for the result below
+        own = {"info.json", Path(COLLECTION_FILE).name, Path(RESAMPLE_FILE).name}
+        for f in sorted((source / "meta").iterdir()):
+            if f.is_file() and f.name not in own:
+                shutil.copy2(f, tmp / "meta" / f.name)
         info.update(
             total_episodes=len(plan),
             total_frames=sum(p.length for p in plan),
