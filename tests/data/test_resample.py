@@ -26,6 +26,7 @@ from arfm.train.sampling import advantage_probabilities
 from tests.data.builders import libero_like, metaworld_like
 from tests.synthetic import write_synthetic_labels
 
+LEROBOT = pytest.mark.lerobot  # the datasets are written by LeRobot's own writer
 RATES = np.array([2.0, 0.75, 0.25])
 LENGTHS = np.array([2, 2, 2])  # sum r L = 6 = N
 
@@ -53,6 +54,7 @@ def labelled(tmp_path_factory):
     return root
 
 
+@LEROBOT
 def test_rates_are_the_samplers_probabilities_by_a_slow_loop(labelled):
     meta = open_dataset(labelled)
     cfg = ResampleConfig(sampling_temperature=0.7)
@@ -78,6 +80,7 @@ def test_rates_are_the_samplers_probabilities_by_a_slow_loop(labelled):
     assert float((rates * lengths).sum()) == pytest.approx(n)
 
 
+@LEROBOT
 def test_uniform_draws_from_the_result_follow_the_sampler(labelled, tmp_path):
     out = tmp_path / "adv"
     r = resample_dataset(labelled, out, ResampleConfig(), progress=False)
@@ -131,6 +134,7 @@ def test_uniform_draws_from_the_result_follow_the_sampler(labelled, tmp_path):
     assert all(profiles[e] == source_profiles[source_of[e]] for e in profiles)
 
 
+@LEROBOT
 def test_lerobot_reads_a_copy_as_its_source_with_videos_linked(tmp_path):
     pytest.importorskip("lerobot")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -171,6 +175,7 @@ def test_lerobot_reads_a_copy_as_its_source_with_videos_linked(tmp_path):
     assert copied.videos_copied == len({f for ep in meta.episodes for f in ep.video_files.values()})
 
 
+@LEROBOT
 def test_bad_inputs_are_refused_before_anything_is_written(labelled, tmp_path):
     bare = metaworld_like(tmp_path / "bare")
     with pytest.raises(FileNotFoundError, match="arfm label --dataset"):
@@ -196,6 +201,7 @@ def test_bad_inputs_are_refused_before_anything_is_written(labelled, tmp_path):
         resample_dataset(stale, tmp_path / "z", ResampleConfig(), progress=False)
 
 
+@LEROBOT
 def test_cli_writes_the_dataset_and_reports_the_distance(labelled, tmp_path, capsys):
     from arfm.cli import main
 
@@ -210,6 +216,7 @@ def test_cli_writes_the_dataset_and_reports_the_distance(labelled, tmp_path, cap
     assert "exists already" in capsys.readouterr().err
 
 
+@LEROBOT
 def test_arfm_train_notes_advantage_sampling_on_a_resampled_dataset(labelled, tmp_path):
     from arfm.train.cli import resampled_note
     from arfm.train.config import DataConfig, TrainConfig
