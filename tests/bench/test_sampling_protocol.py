@@ -2,6 +2,7 @@
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -230,3 +231,46 @@ def test_report_only_with_arms_tables_those_arms_alone(tmp_path, capsys):
     argv = ["--protocol", "perturbation", "--preset", "ci", "--out", str(tmp_path)]
     assert cli.run(parser.parse_args([*argv, "--report_only", "true", "--arms", "fm"])) == 2
     assert "the perturbation tables are of the whole protocol" in capsys.readouterr().err
+
+
+def test_keep_copies_what_the_tables_read_and_the_copy_rebuilds_them(tmp_path, capsys):
+    import argparse
+
+    from arfm.bench import cli
+    from arfm.bench.layout import eval_path, summary_path
+
+    out, kept = tmp_path / "out", tmp_path / "kept"
+    for arm, k in (("fm", 1), ("fm_adv", 3)):
+        for sigma in sampling.NOISE:
+            path = eval_path(out, "tiny", arm, 0, sigma)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(_result([1] * k + [0] * (4 - k))))
+        summary = {"steps": 6, "means": {}, "seconds_per_step_median": 0.25, "train_seconds": 1.5}
+        summary_path(out, "tiny", arm, 0).write_text(json.dumps(summary))
+    (out / "eval" / "tiny" / "labels.json").write_text('{"reward": "default"}')
+    checkpoint = out / "runs" / "tiny" / "fm" / "seed0" / "model.safetensors"
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.write_bytes(b"weights")
+
+    def bench(*argv):
+        parser = argparse.ArgumentParser()
+        cli.add_arguments(parser)
+        base = ["--protocol", "sampling", "--preset", "ci", "--seeds", "0", "--arms", "fm,fm_adv"]
+        return cli.run(parser.parse_args([*base, "--report_only", "true", *argv]))
+
+    assert bench("--out", str(out), "--keep", str(kept)) == 0
+    copied = sorted(p.relative_to(kept) for p in kept.rglob("*") if p.is_file())
+    wanted = sorted(p.relative_to(out) for p in (out / "eval").rglob("*") if p.is_file())
+    assert set(wanted) < set(copied) and not (kept / "runs").exists()  # no checkpoint
+    assert set(copied) - set(wanted) == {
+        Path(n) for n in ("tables.md", "results.json", "sampling.png")
+    }
+    for rel in wanted:
+        assert (kept / rel).read_bytes() == (out / rel).read_bytes()
+    tables = (kept / "tables.md").read_text()
+    assert "| σ ∈ {0, 0.2} | fm_adv − fm | +50.0 |" in tables
+    assert f"--out {kept}" in tables  # the recorded command rebuilds the copy in place
+    assert bench("--out", str(kept)) == 0
+    assert (kept / "tables.md").read_text() == tables
+    assert bench("--out", str(out), "--keep", str(out)) == 2
+    assert "is the bench's --out" in capsys.readouterr().err

@@ -27,6 +27,8 @@ class BenchAction:
     """List what would run and what is done."""
     report_only: bool = False
     """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); sampling with --arms: the tables of those arms alone."""
+    keep: str = ""
+    """Then copy what the tables read (the units' evaluation JSONs and training summaries, each suite's eval/SUITE/labels.json; no checkpoint or dataset) into this folder and write the tables there, e.g. results/NAME: a copy that --report_only --out results/NAME rebuilds."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +53,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"{sum(i['done'] for i in items)} of {len(items)} done")
             return 0
         report = action.report_only
+        if action.keep:
+            from arfm.io import check_writable
+
+            check_writable(Path(action.keep), "--keep")
         if report:
             if not (Path(cfg.out) / "eval").is_dir():
                 raise FileNotFoundError(
@@ -64,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
                 )
             protocols.check_run_lengths(cfg)
         path = protocols.write_tables(cfg, None, arms=True) if report else protocols.run_bench(cfg)
+        if action.keep:
+            path = protocols.keep_results(cfg, Path(action.keep), arms=report)
     except (ValueError, FileNotFoundError, RuntimeError) as err:
         print(f"arfm bench: error: {err}", file=sys.stderr)
         return 2

@@ -88,6 +88,27 @@ def write_tables(cfg: BenchConfig, seconds: float | None, arms: bool = False) ->
     return root / "tables.md"
 
 
+def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
+    """Copy what the protocol's tables read from --out into ``dest`` — its units' evaluation
+    JSONs and training summaries (:meth:`Protocol.recorded`) and each suite's label record —
+    and write the tables there: a small copy (no checkpoint, no dataset) that ``--report_only
+    --out DEST`` rebuilds, e.g. the committed ``results/`` folder of a run. Files already in
+    ``dest`` are kept unless the copy replaces them. Returns ``dest``'s tables.md."""
+    import shutil
+
+    from arfm.io import atomic_write
+
+    root = Path(cfg.out)
+    dest = Path(dest)
+    if dest.resolve() == root.resolve():
+        raise ValueError(f"--keep {dest} is the bench's --out; name another folder")
+    summaries, evaluations = cfg.definition.recorded(cfg)
+    records = sorted((root / "eval").glob(f"*/{stages.LABELS_RECORD}"))
+    for path in [*summaries, *evaluations, *records]:
+        atomic_write(dest / path.relative_to(root), lambda tmp, src=path: shutil.copyfile(src, tmp))
+    return write_tables(dataclasses.replace(cfg, out=str(dest)), None, arms=arms)
+
+
 def head(cfg: BenchConfig) -> str:
     """The first line of tables.md: protocol, preset and seeds."""
     return (
