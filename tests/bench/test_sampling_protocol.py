@@ -274,3 +274,11 @@ def test_keep_copies_what_the_tables_read_and_the_copy_rebuilds_them(tmp_path, c
     assert (kept / "tables.md").read_text() == tables
     assert bench("--out", str(out), "--keep", str(out)) == 2
     assert "is the bench's --out" in capsys.readouterr().err
+    # after a run of some --arms the tables are of the whole protocol, and so is the copy
+    from arfm.bench.protocols import keep_results
+
+    cfg = BenchConfig("sampling", "ci", (0,), str(out), arms=("fm",), progress=False)
+    keep_results(cfg, tmp_path / "whole", arms=False)
+    assert (tmp_path / "whole" / "eval" / "tiny" / "fm_adv" / "seed0" / "noise0.json").is_file()
+    keep_results(cfg, tmp_path / "fm", arms=True)
+    assert not (tmp_path / "fm" / "eval" / "tiny" / "fm_adv").exists()

@@ -86,7 +86,7 @@ def test_uniform_draws_from_the_result_follow_the_sampler(labelled, tmp_path):
     r = resample_dataset(labelled, out, ResampleConfig(), progress=False)
     src, dst = open_dataset(labelled), open_dataset(out)
     record = json.loads((out / RESAMPLE_FILE).read_text())
-    assert record["scale"] == r.scale and r.tolerance_met and r.total_variation <= 0.02
+    assert record["scale"] == r.scale and r.total_variation <= 0.02
     assert 0.29 < r.effective_share < 0.31  # the temperature holds the target share
     collection = json.loads((out / "meta" / "arfm_collection.json").read_text())
     source_of = {e["episode_index"]: e["source_episode_index"] for e in collection["episodes"]}
@@ -193,6 +193,12 @@ def test_bad_inputs_are_refused_before_anything_is_written(labelled, tmp_path):
         ResampleConfig(scale=-1.0)
     with pytest.raises(ValueError, match="sampling_target_share"):
         ResampleConfig(sampling_target_share=0.0)
+    with pytest.raises(ValueError, match="no scale up to 64 comes within --tolerance"):
+        resample_dataset(labelled, tmp_path / "w", ResampleConfig(tolerance=1e-12), progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == [
+        "bare",
+        "taken",
+    ]
     stale = metaworld_like(tmp_path / "stale")
     write_synthetic_labels(stale)
     info = stale / "meta" / "info.json"
@@ -228,3 +234,48 @@ def test_arfm_train_notes_advantage_sampling_on_a_resampled_dataset(labelled, tm
     assert resampled_note(TrainConfig(data=DataConfig(dataset=str(out)))) is None
     on_source = TrainConfig(data=DataConfig(dataset=str(labelled), sampling="advantage"))
     assert resampled_note(on_source) is None
+
+
+@LEROBOT
+def test_an_interrupted_resampling_leaves_nothing_and_the_next_clears_its_remains(
+    labelled, tmp_path, monkeypatch
+):
+    from arfm.data import resample
+
+    out = tmp_path / "adv"
+    killed = tmp_path / ".adv.incomplete-999999"  # what a killed run leaves
+    (killed / "data").mkdir(parents=True)
+
+    def fail(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(resample, "_place_videos", fail)
+    with pytest.raises(OSError, match="disk full"):
+        resample_dataset(labelled, out, ResampleConfig(), progress=False)
+    assert not out.exists() and not killed.exists()
+    assert [p.name for p in tmp_path.iterdir() if "incomplete" in p.name] == []
+
+
+@LEROBOT
+def test_copies_spread_over_several_data_files_read_back_whole(labelled, tmp_path, monkeypatch):
+    pytest.importorskip("lerobot")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from arfm.data import resample
+
+    monkeypatch.setattr(resample, "ROWS_PER_DATA_FILE", 50)  # a new file after 3 copies of 20
+    out = tmp_path / "adv"
+    r = resample_dataset(labelled, out, ResampleConfig(scale=2.0), progress=False)
+    dst = open_dataset(out)
+    files = {ep.data_file for ep in dst.episodes}
+    assert len(files) == -(-r.episodes // 3)  # ceil: 3 copies of 20 frames per file
+    assert len(LeRobotDataset("arfm/adv", root=out)) == r.frames
+    LabelTable.load(out)  # the labels validate against the result's fingerprint
+    src = open_dataset(labelled)
+    keys = [k for k in src.features if k not in ("index", "episode_index")]
+    last = dst.episodes[-1]
+    source = json.loads((out / "meta" / "arfm_collection.json").read_text())["episodes"][-1]
+    a = read_episode(dst, last.episode_index, keys)
+    b = read_episode(src, source["source_episode_index"], keys)
+    for k in keys:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         if action.keep:
             from arfm.io import check_writable
 
+            protocols.check_keep(cfg, Path(action.keep))
             check_writable(Path(action.keep), "--keep")
         if report:
             if not (Path(cfg.out) / "eval").is_dir():

@@ -88,6 +88,12 @@ def write_tables(cfg: BenchConfig, seconds: float | None, arms: bool = False) ->
     return root / "tables.md"
 
 
+def check_keep(cfg: BenchConfig, dest: Path) -> None:
+    """Refuse a --keep folder that is --out itself (before any work)."""
+    if Path(dest).resolve() == Path(cfg.out).resolve():
+        raise ValueError(f"--keep {dest} is the bench's --out; name another folder")
+
+
 def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
     """Copy what the protocol's tables read from --out into ``dest`` — its units' evaluation
     JSONs and training summaries (:meth:`Protocol.recorded`) and each suite's label record —
@@ -99,14 +105,14 @@ def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
     from arfm.io import atomic_write
 
     root = Path(cfg.out)
-    dest = Path(dest)
-    if dest.resolve() == root.resolve():
-        raise ValueError(f"--keep {dest} is the bench's --out; name another folder")
+    check_keep(cfg, dest)
+    if not arms:  # the tables are of the whole protocol: so is what they read
+        cfg = dataclasses.replace(cfg, arms=())
     summaries, evaluations = cfg.definition.recorded(cfg)
     records = sorted((root / "eval").glob(f"*/{stages.LABELS_RECORD}"))
     for path in [*summaries, *evaluations, *records]:
         atomic_write(dest / path.relative_to(root), lambda tmp, src=path: shutil.copyfile(src, tmp))
-    return write_tables(dataclasses.replace(cfg, out=str(dest)), None, arms=arms)
+    return write_tables(dataclasses.replace(cfg, out=str(Path(dest))), None, arms=arms)
 
 
 def head(cfg: BenchConfig) -> str:

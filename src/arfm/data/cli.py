@@ -35,13 +35,14 @@ def run(args: argparse.Namespace) -> int:
     """Write the resampled dataset; print what it holds and how close it follows the sampler."""
     from arfm.data.episodes import DatasetError
     from arfm.data.resample import resample_dataset
+    from arfm.locks import OutputBusyError
 
     try:
         target = config.build(ResampleTarget, args)
         cfg = config.build(ResampleConfig, args)
         source = target.dataset.path()
         r = resample_dataset(source, target.out, cfg, progress=target.progress)
-    except (DatasetError, FileNotFoundError, ValueError) as err:
+    except (DatasetError, FileNotFoundError, ValueError, OutputBusyError, OSError) as err:
         print(f"arfm resample: error: {err}", file=sys.stderr)
         return 2
     print(
@@ -53,12 +54,6 @@ def run(args: argparse.Namespace) -> int:
         f"sampler: T = {r.temperature:.3g}, drawing from {r.effective_share:.2f} of the frames; "
         f"uniform draws from the result are {r.total_variation:.3f} (total variation) from it"
     )
-    if not r.tolerance_met:
-        print(
-            f"arfm resample: warning: no scale up to {r.scale:g} comes within --tolerance "
-            f"{cfg.tolerance} of the sampler; give --scale larger, or accept the distance above",
-            file=sys.stderr,
-        )
     if r.videos_copied:
         print(f"{r.videos_copied} video file(s) copied (they could not be hard-linked)")
     print(

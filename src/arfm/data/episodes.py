@@ -361,20 +361,7 @@ def read_episode(
     stored = list(dict.fromkeys(["index", *(["timestamp"] if videos else []), *keys]))
     stored = [k for k in stored if k not in videos]
 
-    with _reading(meta.root / ep.data_file, f"{where}, columns {stored}"):
-        pf = _open_parquet(meta.root / ep.data_file)
-        groups = _row_groups_overlapping(pf, ep.from_index, ep.to_index)
-        table = pf.read_row_groups(groups, columns=stored)
-    index = table.column("index").to_numpy()
-    lo, hi = np.searchsorted(index, [ep.from_index, ep.to_index])
-    table = table.slice(int(lo), int(hi - lo))
-    index = index[lo:hi]
-    if len(index) != ep.length or not np.array_equal(index, np.arange(ep.from_index, ep.to_index)):
-        raise DatasetError(
-            f"{where}, key 'index': {ep.data_file} holds {len(index)} of its frames, "
-            f"the metadata says {ep.length} (global indices {ep.from_index}..{ep.to_index - 1})"
-        )
-
+    table = _episode_table(meta, ep, stored, where)
     out: dict[str, np.ndarray] = {}
     for key in stored:
         feature = meta.features[key]
@@ -390,17 +377,28 @@ def read_episode(
 def episode_rows(meta: DatasetMeta, ep: EpisodeMeta) -> pa.Table:
     """Every stored column of one episode's frames (images as stored, no video), in ``index``
     order, with the data file's schema (and its metadata)."""
-    path = meta.root / ep.data_file
-    with _reading(path, f"the rows of episode {ep.episode_index}"):
-        pf = pq.ParquetFile(path)
-        table = pf.read_row_groups(_row_groups_overlapping(pf, ep.from_index, ep.to_index))
+    return _episode_table(meta, ep, None, f"episode {ep.episode_index}")
+
+
+def _episode_table(
+    meta: DatasetMeta, ep: EpisodeMeta, columns: list[str] | None, where: str
+) -> pa.Table:
+    """The rows of episode ``ep`` (``columns``, None: all), read from the row groups that hold
+    them; DatasetError unless they are exactly its global indices."""
+    with _reading(meta.root / ep.data_file, f"{where}, columns {columns or 'all'}"):
+        pf = _open_parquet(meta.root / ep.data_file)
+        groups = _row_groups_overlapping(pf, ep.from_index, ep.to_index)
+        table = pf.read_row_groups(groups, columns=columns)
     index = table.column("index").to_numpy()
-    rows = np.flatnonzero((index >= ep.from_index) & (index < ep.to_index))
-    if len(rows) != ep.length:
+    lo, hi = np.searchsorted(index, [ep.from_index, ep.to_index])
+    table = table.slice(int(lo), int(hi - lo))
+    index = index[lo:hi]
+    if len(index) != ep.length or not np.array_equal(index, np.arange(ep.from_index, ep.to_index)):
         raise DatasetError(
-            f"{path} holds {len(rows)} of episode {ep.episode_index}'s {ep.length} frames"
+            f"{where}, key 'index': {ep.data_file} holds {len(index)} of its frames, "
+            f"the metadata says {ep.length} (global indices {ep.from_index}..{ep.to_index - 1})"
         )
-    return table.take(pa.array(rows)).sort_by("index")
+    return table
 
 
 def read_columns(meta: DatasetMeta, keys: Sequence[str]) -> dict[str, np.ndarray]:

@@ -17,12 +17,14 @@ states, actions and stored images of the source's rows) carry new ``index`` and
 ``episode_index`` values, and whose row in ``meta/episodes`` points to the source's own video
 segment (same file, same start time). Videos are hard-linked from the source where the file
 system allows it, else copied. Tasks, normalisation statistics and the other files of ``meta/``
-are the source's (the policy normalises as it would on the source). The labels and the collector's record follow, re-indexed
-(:mod:`arfm.data.reindex`), so ``arfm train`` and the ``lerobot-train`` plugin read the result as
-any labelled dataset. ``meta/arfm_resample.json`` records the temperature, the share, the scale,
-the distance and every source episode's count.
+are the source's (the policy normalises as it would on the source). The labels and the
+collector's record follow, re-indexed (:mod:`arfm.data.reindex`), so ``arfm train`` and the
+``lerobot-train`` plugin read the result as any labelled dataset. ``meta/arfm_resample.json``
+records the temperature, the share, the scale, the distance and every source episode's count.
 
-The result is written to a temporary folder beside ``out`` and renamed into place.
+One resampling per destination at a time (a lock beside it, :mod:`arfm.locks`); the result is
+written to a temporary folder beside ``out`` and renamed into place, and the temporary folders
+of killed runs are removed by the next one.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from arfm.data.reindex import Placed
 
 RESAMPLE_FILE = "meta/arfm_resample.json"
 MAX_AUTO_SCALE = 64
-"""scale auto: the largest scale tried before the tolerance is given up (with a warning)."""
+"""scale auto: the largest scale tried (a tolerance it does not meet is refused)."""
 ROWS_PER_DATA_FILE = 1_000_000
 """Frames per written data file at most (LeRobot's own writer splits by size; so does this,
 by whichever limit comes first)."""
@@ -108,9 +110,6 @@ class Resampled:
     frames: int
     left_out: int
     """Source episodes with no copy."""
-    tolerance_met: bool
-    """scale auto: whether a scale up to MAX_AUTO_SCALE met the tolerance (always True for a
-    given scale)."""
     copies: dict[int, int]
     """Source episode index -> its number of copies."""
     videos_copied: int
@@ -188,14 +187,28 @@ def resample_dataset(
     ``out``, which must not exist; what was done.
 
     Raises ValueError (before anything is written) for an ``out`` that exists, a source without
-    valid labels (FileNotFoundError / StaleLabelsError, both naming `arfm label`) and a scale so
-    small that no episode gets a copy.
+    valid labels (FileNotFoundError / StaleLabelsError, both naming `arfm label`), a scale so
+    small that no episode gets a copy and, with scale auto, a tolerance no scale up to
+    MAX_AUTO_SCALE meets; OutputBusyError while another process writes ``out``.
     """
-    from tqdm.auto import tqdm
+    from arfm.io import check_writable
+    from arfm.locks import OutputLock
 
-    source, out = Path(source), Path(out)
+    source, out = Path(source), Path(out).expanduser().absolute()
     if out.exists() or out.is_symlink():
         raise ValueError(f"{out} exists already; remove it or choose another destination")
+    check_writable(out.parent, "the resampled dataset")
+    with OutputLock(out, "arfm resample", file=True):
+        for stale in out.parent.glob(f".{out.name}.incomplete-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        if out.exists():  # written by a process that held the lock before this one
+            raise ValueError(f"{out} exists already; remove it or choose another destination")
+        return _resample(source, out, cfg, progress)
+
+
+def _resample(source: Path, out: Path, cfg: ResampleConfig, progress: bool) -> Resampled:
+    from tqdm.auto import tqdm
+
     meta = open_dataset(source)
     several = [ep.episode_index for ep in meta.episodes if len(ep.tasks) != 1]
     if several:
@@ -210,9 +223,15 @@ def resample_dataset(
         )
     labels = reindex.source_labels([source])
     rates, lengths, temperature, share = episode_rates(meta, source, cfg)
-    met = True
     if cfg.scale == "auto":
         scale, met = choose_scale(rates, lengths, cfg.tolerance)
+        if not met:
+            off = total_variation(episode_copies(rates, scale), rates, lengths)
+            raise ValueError(
+                f"no scale up to {scale} comes within --tolerance {cfg.tolerance} of the sampler "
+                f"({scale} is {off:.4f} from it, with {scale} times the frames); give a larger "
+                "--tolerance, or --scale N to write that size anyway"
+            )
     else:
         scale = float(cfg.scale)
     copies = episode_copies(rates, scale)
@@ -225,11 +244,10 @@ def resample_dataset(
     try:
         (tmp / "meta").mkdir(parents=True)
         info = json.loads((source / "meta" / "info.json").read_text())
-        bar = tqdm(
+        with tqdm(
             total=int(copies.sum()), unit="ep", desc="resample", disable=not progress, leave=False
-        )
-        plan, data_files = _write_data(meta, info, copies, tmp, bar.update)
-        bar.close()
+        ) as bar:
+            plan, data_files = _write_data(meta, info, copies, tmp, bar.update)
         _write_episodes(source, plan, data_files, tmp)
         videos_copied = _place_videos(source, meta, tmp, cfg.videos)
         # tasks, statistics and whatever else LeRobot keeps there, as they are; info.json and
@@ -261,7 +279,6 @@ def resample_dataset(
             episodes=len(plan),
             frames=derived.total_frames,
             left_out=int((copies == 0).sum()),
-            tolerance_met=met,
             copies={ep.episode_index: int(c) for ep, c in zip(meta.episodes, copies, strict=True)},
             videos_copied=videos_copied,
         )
@@ -300,10 +317,21 @@ def _write_data(meta: DatasetMeta, info: dict, copies: np.ndarray, tmp: Path, ad
                     writer = pq.ParquetWriter(path, table.schema)
                     rows, size = 0, 0.0
                 n = table.num_rows
+                # data files of one dataset may order or type their columns apart (LeRobot's
+                # aggregated datasets): each copy takes the schema of the file it goes into
                 copy = _renumber(table, new_from, len(plan))
+                copy = copy.select(writer.schema.names).cast(writer.schema)
                 writer.write_table(copy, row_group_size=n)
                 plan.append(
-                    Placed(0, ep.episode_index, len(plan), ep.from_index, new_from, n, ep.tasks[0])
+                    Placed(
+                        source=0,
+                        old_episode=ep.episode_index,
+                        new_episode=len(plan),
+                        old_from=ep.from_index,
+                        new_from=new_from,
+                        length=n,
+                        task=ep.tasks[0],
+                    )
                 )
                 files.append(divmod(number, chunk_size))
                 new_from += n
@@ -332,8 +360,12 @@ def _write_episodes(source: Path, plan: list[Placed], files, tmp: Path) -> None:
     """``meta/episodes``: each copy's row is its source episode's (tasks, length, statistics,
     video file and start time) with its own episode index, frame range and data file."""
     tables = [pq.read_table(p) for p in sorted((source / "meta" / "episodes").glob("*/*.parquet"))]
-    rows = {int(r["episode_index"]): r for r in pa.concat_tables(tables).to_pylist()}
-    schema = tables[0].schema
+    # episode files may order their columns apart (LeRobot's aggregated datasets)
+    rows = {
+        int(r["episode_index"]): r
+        for r in pa.concat_tables(tables, promote_options="default").to_pylist()
+    }
+    schema = pa.unify_schemas([t.schema for t in tables])
     out_rows = []
     for p, (chunk, file) in zip(plan, files, strict=True):
         row = dict(rows[p.old_episode])
