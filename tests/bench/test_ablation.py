@@ -100,3 +100,30 @@ def test_differences_print_halves_away_from_zero():
     assert [points(d) for d in (1 / 80, -1 / 80, -0.1375, 0.0, -1e-9, 0.2)] == [
         "+1.3", "-1.3", "-13.8", "+0.0", "+0.0", "+20.0",
     ]  # fmt: skip
+
+
+def test_arms_of_one_configuration_share_one_run():
+    """At the bench setting λ = 10 is both the λ grid's middle point and the M grid's M = 20:
+    one training serves both rows."""
+    cfg = BenchConfig(protocol="ablation", preset="state-go4k", seeds=(0, 1, 2), out="nowhere")
+    grid = {a.name: a for a in ablation.shared_arms(cfg)}
+    assert grid["arfm-M20"].same_as == "arfm-lam10" and grid["arfm-M20"].run == "arfm-lam10"
+    assert [a for a in grid.values() if a.same_as] == [grid["arfm-M20"]]
+    items = [i["what"] for i in plan(cfg)]
+    assert "train goal arfm-lam10 seed 0" in items
+    assert not any("arfm-M20" in what for what in items)
+    # with another λ (--lam 5) the two are different runs again
+    other = BenchConfig(protocol="ablation", preset="state-go4k", seeds=(0,), out="x", lam=5.0)
+    assert not any(a.same_as for a in ablation.shared_arms(other))
+    lgo = BenchConfig(protocol="ablation", preset="state-lgo", seeds=(0,), out="x")
+    assert not any(a.same_as for a in ablation.shared_arms(lgo))  # no two alike there
+    # the table gives the shared run in both rows, named as such
+    hits = {"eval/tasks": {"t": {"successes": [1, 1, 0, 0]}}}
+    results = {"arfm-lam10": {"0": {0: hits}, "0.2": {0: hits}}}
+    from arfm.bench.protocols import pipeline_config
+
+    base = pipeline_config(cfg, "goal", 0)
+    rows = {r[0]: r for r in ablation.ablation_rows(base, list(grid.values()), results, {})}
+    shared = rows["arfm-M20 (the run of arfm-lam10)"]
+    assert shared[2:4] == rows["arfm-lam10"][2:4] and "50.0" in shared[2]
+    assert rows["arfm-M5"][2] == "–"

@@ -11,7 +11,9 @@
 Each arm is trained and evaluated for every seed exactly as in the other protocols (one run folder
 ``runs/<suite>/<arm>/seed<k>``, one evaluation JSON per noise level, a training summary beside
 them), so the run resumes per unit, ``--dry_run`` lists every grid point and ``--report_only``
-rebuilds the tables from the JSONs. Outputs: ``tables.md`` (SR at both noise levels, mean alpha*
+rebuilds the tables from the JSONs. Arms that train with the very same configuration (at the
+bench setting λ = 10 is a point of the λ grid and, as M = 20, of the M grid) share the first
+one's run, shown in both rows. Outputs: ``tables.md`` (SR at both noise levels, mean alpha*
 and ESS/B over the last 10% of training, per arm), ``ablation_lambda.png`` and
 ``ablation_iters.png`` (SR, alpha* and ESS/B against the grid, fm and rwr as reference lines).
 """
@@ -56,6 +58,13 @@ class Arm(Unit):
 
     grid: str = ""
     """lambda, auto or iters (which plot the point belongs to); empty for the references."""
+    same_as: str = ""
+    """The earlier arm whose run this one is (the same training configuration); empty: its own."""
+
+    @property
+    def run(self) -> str:
+        """The run folder (and results key) of the arm."""
+        return self.same_as or self.name
 
     @property
     def lam(self) -> float | str | None:
@@ -84,6 +93,25 @@ def arms(preset: BenchPreset) -> list[Arm]:
     out += [
         Arm(f"arfm-M{m}", "arfm", ((ITERS_FIELD, m),), grid="iters") for m in preset.ablation_iters
     ]
+    return out
+
+
+def shared_arms(cfg: BenchConfig) -> list[Arm]:
+    """The preset's arms (:func:`arms`), each that trains with the same TrainConfig as an earlier
+    one marked as that one's run (``same_as``): one training, not two, of one configuration."""
+    import dataclasses
+    import json
+
+    from arfm import config as cfg_io
+
+    base = protocols.pipeline_config(cfg, cfg.suites[0], cfg.seeds[0])
+    owners: dict[str, str] = {}
+    out = []
+    for arm in arms(cfg.scale):
+        train = stages.train_config(arm.configure(base), Path("data"), arm.method, Path("run"))
+        key = json.dumps(cfg_io.to_dict(train), sort_keys=True, default=str)
+        owner = owners.setdefault(key, arm.name)
+        out.append(arm if owner == arm.name else dataclasses.replace(arm, same_as=owner))
     return out
 
 
@@ -123,12 +151,12 @@ def ablation_rows(cfg, grid: list[Arm], results: dict, summaries: dict) -> list[
     for arm in grid:
         cells = []
         for sigma in NOISE:
-            found = list(results.get(arm.name, {}).get(f"{sigma:g}", {}).values())
+            found = list(results.get(arm.run, {}).get(f"{sigma:g}", {}).values())
             cells.append(pool(found).text() if found else "–")
-        diff = None if arm.name == "fm" else paired_difference(results, arm.name)
+        diff = None if arm.name == "fm" else paired_difference(results, arm.run)
         cells.append(difference_text(diff))
         for key in ("train/alpha", "train/ess_frac"):
-            mean = mean_diagnostic(summaries, arm.name, key)
+            mean = mean_diagnostic(summaries, arm.run, key)
             cells.append("–" if mean is None else f"{mean:.3g}")
         if arm.grid == "lambda":
             setting = f"λ = {arm.lam:g}"
@@ -138,7 +166,8 @@ def ablation_rows(cfg, grid: list[Arm], results: dict, summaries: dict) -> list[
             setting = f"M = {arm.iters} (λ = {stages.lam_text(cfg)})"
         else:
             setting = "reference"
-        rows.append([arm.name, setting, *cells])
+        name = arm.name if not arm.same_as else f"{arm.name} (the run of {arm.same_as})"
+        rows.append([name, setting, *cells])
     return rows
 
 
@@ -172,14 +201,14 @@ def plot_ablation(
 
     points = [a for a in arms_ if a.grid == grid]
     x_of = (lambda a: a.lam) if grid == "lambda" else (lambda a: a.iters)
-    if not any(results.get(a.name) for a in points):
+    if not any(results.get(a.run) for a in points):
         return None
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), dpi=120)
     for i, sigma in enumerate(NOISE):
         key = f"{sigma:g}"
         xs, ys, err = [], [], [[], []]
         for a in points:
-            found = list(results.get(a.name, {}).get(key, {}).values())
+            found = list(results.get(a.run, {}).get(key, {}).values())
             if found:
                 cell = pool(found)
                 x = x_of(a)  # the two noise levels side by side, a little apart
@@ -200,7 +229,7 @@ def plot_ablation(
     ):
         xs, ys = [], []
         for a in points:
-            mean = mean_diagnostic(summaries, a.name, key)
+            mean = mean_diagnostic(summaries, a.run, key)
             if mean is not None:
                 xs.append(x_of(a))
                 ys.append(mean)
@@ -233,7 +262,7 @@ class Ablation(FirstSuiteProtocol):
     def units(self, cfg: BenchConfig) -> list[Entry]:
         # --methods keeps the arms of those methods (two processes can share the arms of one
         # run by disjoint --methods)
-        return entries(arms(cfg.scale), cfg.methods)
+        return entries([a for a in shared_arms(cfg) if not a.same_as], cfg.methods)
 
     def tables(self, cfg: BenchConfig, results: dict) -> str:
         """The ablation's table and plots, for its one suite."""
@@ -241,21 +270,22 @@ class Ablation(FirstSuiteProtocol):
         suite = cfg.suites[0]
         summaries = protocols.run_summaries(cfg, suite)
         base = protocols.pipeline_config(cfg, suite, cfg.seeds[0])
+        grid = shared_arms(cfg)
         lines = [
             protocols.head(cfg) + f"Suite {suite}.\n\n",
-            ablation_table(base, arms(cfg.scale), results[suite], summaries),
+            ablation_table(base, grid, results[suite], summaries),
         ]
-        ran = [a.name for a in arms(cfg.scale) if any(results[suite].get(a.name, {}).values())]
+        ran = [a.run for a in grid if not a.same_as and any(results[suite].get(a.run, {}).values())]
         pairs = [(a, "fm") for a in ran if a != "fm"] if "fm" in ran else []  # every arm vs fm
         lines.append(
             difference_table(
                 results, [suite], pairs, pooled_noise(NOISE), heading=f"Differences ({suite})"
             )
         )
-        for grid in ("lambda", "iters"):
+        for kind in ("lambda", "iters"):
             path = plot_ablation(
-                root / f"ablation_{grid}.png", arms(cfg.scale), results[suite], summaries, grid
+                root / f"ablation_{kind}.png", grid, results[suite], summaries, kind
             )
             if path is not None:
-                lines.append(f"\n![{grid}]({path.name})\n")
+                lines.append(f"\n![{kind}]({path.name})\n")
         return "\n".join(lines)
