@@ -8,7 +8,7 @@ import sys
 from dataclasses import dataclass, field
 
 from arfm import config
-from arfm.data.resample import ResampleConfig
+from arfm.data.config import ResampleConfig
 from arfm.hub import DatasetSource
 
 
