@@ -10,7 +10,7 @@ of e's frames relative to uniform (N frames, sum_e r_e L_e = N) and a scale s, c
 rounded (:func:`episode_copies`); the result holds about s N frames, and its distribution over
 the source's frames is within a total-variation distance of p that falls as s grows
 (:func:`total_variation`; with ``scale="auto"`` the smallest integer s that meets a tolerance).
-Episodes the sampler all but never draws (c_e = 0) are left out.
+Episodes whose s r_e rounds to 0 are left out.
 
 The copies are written without re-encoding anything: each is a new episode whose data rows (the
 states, actions and stored images of the source's rows) carry new ``index`` and
