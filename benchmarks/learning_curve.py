@@ -117,7 +117,14 @@ def train_config(args, name: str, seed: int, steps: int, out: Path):
         optim=optim,
         objective=objective,
         run=dataclasses.replace(
-            base.run, steps=steps, seed=seed, out=str(out), save_every=min(args.steps)
+            base.run,
+            steps=steps,
+            seed=seed,
+            out=str(out),
+            save_every=min(args.steps),
+            # the trainer sets its own thread count: --threads must reach it, or a run started
+            # beside an idle machine takes every core and slows the process beside it
+            threads=args.threads or base.run.threads,
         ),
     )
 

@@ -25,6 +25,7 @@ def _args(**kw):
         temperature=0.5,
         lam=None,
         steps=(1000, 2000),
+        threads=0,
     )
     return SimpleNamespace(**{**base, **kw})  # fmt: skip
 
@@ -49,3 +50,10 @@ def test_a_target_share_reaches_the_sampler_of_the_run():
     fixed = curve.train_config(_args(temperature=0.25), "fm+adv", 0, 1000, Path("o"))
     assert (fixed.data.sampling_temperature, fixed.data.sampling_unit) == (0.25, "episode")
     assert shared.optim.final_lr == shared.optim.lr  # flat: a checkpoint is a shorter run
+
+
+def test_threads_reach_the_trainer():
+    """The trainer chooses its own thread count from run.threads: --threads 1 must be that."""
+    curve = _curve()
+    assert curve.train_config(_args(threads=1), "fm", 0, 1000, Path("o")).run.threads == 1
+    assert curve.train_config(_args(), "fm", 0, 1000, Path("o")).run.threads is None  # auto
