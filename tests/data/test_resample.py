@@ -58,7 +58,7 @@ def labelled(tmp_path_factory):
 def test_rates_are_the_samplers_probabilities_by_a_slow_loop(labelled):
     meta = open_dataset(labelled)
     cfg = ResampleConfig(sampling_temperature=0.7)
-    rates, lengths, t, _ = episode_rates(meta, labelled, cfg)
+    rates, lengths, t, _ = episode_rates(meta, LabelTable.load(labelled), cfg)
     assert t == 0.7
     cols = read_columns(meta, ["task_index", "episode_index"])
     adv = LabelTable.load(labelled).advantages(torch.from_numpy(cols["index"].copy()))

@@ -204,6 +204,11 @@ class LabelTable:
         table, metadata = read_labels(root)
         if validate:
             validate_labels(root, table, metadata)
+        return cls.from_table(table, metadata)
+
+    @classmethod
+    def from_table(cls, table: pa.Table, metadata: Mapping) -> LabelTable:
+        """The lookup of a label table already read (:func:`read_labels`)."""
         cols = {k: table.column(k).to_numpy() for k in table.column_names if k != "index"}
         return cls(table.column("index").to_numpy(), cols, metadata)
 

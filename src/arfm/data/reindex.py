@@ -127,12 +127,18 @@ def write_labels(
 
     task_of = {text: i for i, text in derived.tasks.items()}
     parts = []
-    indices = [labels[s][0].column("index").to_numpy() for s in range(len(labels))]
+    # per source its rows in index order, so that an episode's rows are one slice of them (a
+    # resampled dataset places each source episode many times)
+    orders, sorted_index = [], []
+    for table, _ in labels:
+        index = table.column("index").to_numpy()
+        order = np.argsort(index, kind="stable")
+        orders.append(order)
+        sorted_index.append(index[order])
     for p in plan:
         table, _ = labels[p.source]
-        index = indices[p.source]
-        rows = np.flatnonzero((index >= p.old_from) & (index < p.old_from + p.length))
-        part = table.take(pa.array(rows)).sort_by("index")
+        lo, hi = np.searchsorted(sorted_index[p.source], [p.old_from, p.old_from + p.length])
+        part = table.take(pa.array(orders[p.source][lo:hi]))
         n = part.num_rows
         if n != p.length:
             raise ValueError(f"labels of episode {p.old_episode} hold {n} of its {p.length} frames")

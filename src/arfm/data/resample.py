@@ -49,7 +49,7 @@ from arfm.data.episodes import (
     open_dataset,
     read_columns,
 )
-from arfm.data.labels import LABELS_FILE
+from arfm.data.labels import LabelTable
 from arfm.data.reindex import Placed
 
 RESAMPLE_FILE = "meta/arfm_resample.json"
@@ -114,13 +114,12 @@ def choose_scale(
 
 
 def episode_rates(
-    meta: DatasetMeta, labels_root: Path, cfg: ResampleConfig
+    meta: DatasetMeta, labels: LabelTable, cfg: ResampleConfig
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Per episode (in the order of ``meta.episodes``): the rate r_e of its frames relative to
     uniform and its length; and the sampler's temperature and effective share."""
     import torch
 
-    from arfm.data.labels import LabelTable
     from arfm.train.sampling import (
         advantage_probabilities,
         effective_share,
@@ -128,11 +127,10 @@ def episode_rates(
     )
 
     cols = read_columns(meta, ["task_index", "episode_index"])
-    labels = LabelTable.load(labels_root)
     index = torch.from_numpy(cols["index"].copy())
     advantages = labels.advantages(index).double()
     if not torch.isfinite(advantages).all():
-        raise ValueError(f"the labels of {labels_root} hold NaN or inf advantages")
+        raise ValueError(f"the labels of {meta.root} hold NaN or inf advantages")
     task = torch.from_numpy(cols["task_index"].astype(np.int64))
     episode = torch.from_numpy(cols["episode_index"].astype(np.int64))
     t = cfg.sampling_temperature
@@ -183,13 +181,8 @@ def _resample(source: Path, out: Path, cfg: ResampleConfig, progress: bool) -> R
             f"{source}: episode {several[0]} has {len(meta.episode(several[0]).tasks)} tasks; "
             "arfm resample repeats episodes of one task each (the sampler keeps each task's share)"
         )
-    if not (source / LABELS_FILE).is_file():
-        raise FileNotFoundError(
-            f"{source} has no labels ({LABELS_FILE}): run `arfm label --dataset {source}` first; "
-            "the sampler draws episodes by their advantages"
-        )
-    labels = reindex.source_labels([source])
-    rates, lengths, temperature, share = episode_rates(meta, source, cfg)
+    labels = reindex.source_labels([source])  # read and validated once, for rates and copies
+    rates, lengths, temperature, share = episode_rates(meta, LabelTable.from_table(*labels[0]), cfg)
     if cfg.scale == "auto":
         scale, met = choose_scale(rates, lengths, cfg.tolerance)
         if not met:
@@ -205,9 +198,7 @@ def _resample(source: Path, out: Path, cfg: ResampleConfig, progress: bool) -> R
     if copies.sum() == 0:
         raise ValueError(f"scale {scale} gives no episode a copy; use a larger --scale")
 
-    tmp = out.parent / f".{out.name}.incomplete-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.incomplete-{os.getpid()}"  # cleared with the stale ones
     try:
         (tmp / "meta").mkdir(parents=True)
         info = json.loads((source / "meta" / "info.json").read_text())
