@@ -228,7 +228,8 @@ def collect(args) -> dict:
 
 def differences(table: dict, lengths: list[int], ref: str = "fm") -> list[str]:
     """Markdown lines: each method's SR minus ``ref``'s at every length where both have the same
-    training seeds, with the 95% paired seed bootstrap (arfm.eval.metrics), in points."""
+    training seeds, with the 95% paired seed bootstrap (arfm.eval.metrics), in points; none where
+    no method but ``ref`` was run (a table of headers alone says nothing)."""
     from arfm.bench.report import method_label
     from arfm.eval.metrics import seed_bootstrap_difference
 
@@ -250,6 +251,8 @@ def differences(table: dict, lengths: list[int], ref: str = "fm") -> list[str]:
             )
             cells.append(f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]")
         rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
+    if not rows:
+        return []
     return [
         f"\nSR minus {ref}'s (points) at each length, training seed k against {ref}'s seed k, "
         "with the 95% interval of the paired two-level bootstrap over training seeds and episodes "

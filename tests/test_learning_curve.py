@@ -57,3 +57,19 @@ def test_threads_reach_the_trainer():
     curve = _curve()
     assert curve.train_config(_args(threads=1), "fm", 0, 1000, Path("o")).run.threads == 1
     assert curve.train_config(_args(), "fm", 0, 1000, Path("o")).run.threads is None  # auto
+
+
+def _cell(per_seed: dict) -> dict:
+    return {"counts": {k: [s, 20] for k, s in per_seed.items()}}
+
+
+def test_differences_pair_seeds_with_fm_and_are_left_out_without_another_method():
+    curve = _curve()
+    table = {"fm": {4000: _cell({0: 10, 1: 12})}, "fm_adv": {4000: _cell({0: 15, 1: 17})}}
+    lines = curve.differences(table, [4000])
+    row = next(line for line in lines if line.startswith("| fm_adv"))
+    assert row.startswith("| fm_adv | +25.0 [")  # (15 - 10) / 20 and (17 - 12) / 20: +25 points
+    unpaired = {**table, "rwr": {4000: _cell({0: 15})}}  # seed 1 missing: no paired difference
+    assert "| rwr | – |" in curve.differences(unpaired, [4000])
+    assert curve.differences({"fm": table["fm"]}, [4000]) == []
+    assert curve.differences({"fm_adv": table["fm_adv"]}, [4000]) == []
