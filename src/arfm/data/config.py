@@ -7,6 +7,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+TARGET_SHARE = 0.3
+"""The sampler's default target share with temperature auto (arfm train's
+--data.sampling_target_share and arfm resample's), as measured in docs/algorithm.md."""
+
 
 @dataclass(frozen=True)
 class ResampleConfig:
@@ -14,7 +18,7 @@ class ResampleConfig:
 
     sampling_temperature: float | Literal["auto"] = "auto"
     """Temperature T of the sampler in units of the standardised advantage; auto: the T at which it draws from sampling_target_share of the frames (as --data.sampling_temperature auto)."""
-    sampling_target_share: float = 0.3
+    sampling_target_share: float = TARGET_SHARE
     """With temperature auto: the effective share of the frames, 1 / (N sum p_i^2), the sampler draws from (arfm train's --data.sampling_target_share)."""
     scale: float | Literal["auto"] = "auto"
     """Frames of the result per frame of the source (episode e appears round(scale x its rate) times); auto: the smallest whole scale whose distribution is within --tolerance of the sampler's."""

@@ -115,7 +115,7 @@ METHODS: dict[str, MethodSpec] = {
             "fm_adv",
             "fm on batches drawn by advantage sampling: each episode in proportion to "
             "exp(mean R* / T), T chosen from the data so that the sampler draws from "
-            "--data.sampling_target_share (0.3) of the frames; uniform weights",
+            "--data.sampling_target_share of the frames; uniform weights",
             _fm("fm_adv"),
             plugin=False,
             data=ADVANTAGE_SAMPLING,

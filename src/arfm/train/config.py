@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
 from arfm.core.settings import AlphaSolverConfig
+from arfm.data.config import TARGET_SHARE
 from arfm.objectives.registry import get_method, method_names
 from arfm.objectives.settings import ARFMConfig, RWRConfig
 from arfm.policies.lerobot.config import LeRobotConfig
@@ -40,7 +41,7 @@ class DataConfig:
     """uniform: every frame once per epoch (the paper); advantage: frames drawn with probability proportional to exp(R* / sampling_temperature), each task keeping its share of the frames (needs labels)."""
     sampling_temperature: float | Literal["auto"] = 1.0
     """Temperature of advantage sampling, in units of the (standardised) advantage; auto: the temperature at which the sampler draws from sampling_target_share of the frames (docs/algorithm.md)."""
-    sampling_target_share: float = 0.3
+    sampling_target_share: float = TARGET_SHARE
     """sampling_temperature auto: the effective share of the frames, 1 / (N sum p_i^2), the sampler draws from (1: uniform); 0.3: about the 0.27 that T = 0.5 drew from on the object suite, the one temperature measured to close most of the oracle gap (docs/results.md)."""
     sampling_unit: Literal["frame", "episode"] = "frame"
     """The advantage a frame is drawn by: its own R*, or the mean R* of its episode."""
