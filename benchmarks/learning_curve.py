@@ -27,7 +27,8 @@ demonstrations *and* from the seed-0 states on which ``arfm bench`` compares met
 chosen here are never chosen on the bench's evaluation episodes.
 
 Outputs (``--results``, default results/learning_curve): ``curve.json`` (per method, length and
-seed: SR, episodes; pooled SR with its 95% Wilson interval), ``curve.md`` (the table) and
+seed: SR, episodes; pooled SR with its 95% Wilson interval), ``curve.md`` (the table, and each
+method's SR minus that of ``--reference``, fm unless told, with paired seed intervals) and
 ``curve.png`` (mean SR against steps, one line per method, a band for the min-max over seeds
 and a dot per seed).
 """
@@ -299,7 +300,7 @@ def write_report(args, table: dict) -> None:
                 f"{std} ({seeds})"
             )
         lines.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
-    lines += differences(table, lengths)
+    lines += differences(table, lengths, args.reference)
     (res / "curve.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 4))
     for i, (method, by) in enumerate(table.items()):
@@ -353,6 +354,9 @@ def main(argv=None) -> int:
     p.add_argument("--depth", type=int, default=None, help="pi0_mini depth (preset's)")
     p.add_argument("--n_action_steps", type=int, default=None, help="actions run per chunk")
     p.add_argument("--lam", type=float, default=None, help="ARFM's lambda (preset's)")
+    p.add_argument(
+        "--reference", default="fm", help="method the others' differences are taken from"
+    )
     p.add_argument("--temperature", type=float, default=0.5, help="+adv sampling temperature")
     p.add_argument("--eval_episodes", type=int, default=20, help="episodes per task")
     p.add_argument("--eval_seed", type=int, default=1, help="evaluation seed (bench uses 0)")

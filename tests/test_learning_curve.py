@@ -73,3 +73,14 @@ def test_differences_pair_seeds_with_fm_and_are_left_out_without_another_method(
     assert "| rwr | – |" in curve.differences(unpaired, [4000])
     assert curve.differences({"fm": table["fm"]}, [4000]) == []
     assert curve.differences({"fm_adv": table["fm_adv"]}, [4000]) == []
+
+
+def test_differences_are_taken_from_the_reference_method():
+    curve = _curve()
+    table = {
+        "fm_adv@0.1": {4000: _cell({0: 18, 1: 16})},
+        "fm_adv@0.3": {4000: _cell({0: 14, 1: 12})},
+    }
+    lines = curve.differences(table, [4000], ref="fm_adv@0.3")
+    assert any(line.startswith("| fm_adv@0.1 | +20.0 [") for line in lines)
+    assert "SR minus fm_adv@0.3's" in "".join(lines)
