@@ -5,6 +5,7 @@ from types import SimpleNamespace
 
 import pytest
 
+from arfm.data.config import TARGET_SHARE
 from tests.scripts import load_script
 
 
@@ -46,7 +47,7 @@ def test_a_target_share_reaches_the_sampler_of_the_run():
     assert (shared.data.sampling, shared.data.sampling_temperature) == ("advantage", "auto")
     assert shared.data.sampling_target_share == 0.15
     default = curve.train_config(_args(), "fm_adv", 1, 2000, Path("o"))
-    assert default.data.sampling_target_share == 0.3
+    assert default.data.sampling_target_share == TARGET_SHARE
     fixed = curve.train_config(_args(temperature=0.25), "fm+adv", 0, 1000, Path("o"))
     assert (fixed.data.sampling_temperature, fixed.data.sampling_unit) == (0.25, "episode")
     assert shared.optim.final_lr == shared.optim.lr  # flat: a checkpoint is a shorter run

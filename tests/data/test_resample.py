@@ -83,7 +83,8 @@ def test_rates_are_the_samplers_probabilities_by_a_slow_loop(labelled):
 @LEROBOT
 def test_uniform_draws_from_the_result_follow_the_sampler(labelled, tmp_path):
     out = tmp_path / "adv"
-    r = resample_dataset(labelled, out, ResampleConfig(), progress=False)
+    # 0.3: a share these 9 episodes per task reach (their floor is 1/9, one episode per task)
+    r = resample_dataset(labelled, out, ResampleConfig(sampling_target_share=0.3), progress=False)
     src, dst = open_dataset(labelled), open_dataset(out)
     record = json.loads((out / RESAMPLE_FILE).read_text())
     assert record["scale"] == r.scale and r.total_variation <= 0.02
@@ -194,7 +195,9 @@ def test_bad_inputs_are_refused_before_anything_is_written(labelled, tmp_path):
     with pytest.raises(ValueError, match="sampling_target_share"):
         ResampleConfig(sampling_target_share=0.0)
     with pytest.raises(ValueError, match="no scale up to 64 comes within --tolerance"):
-        resample_dataset(labelled, tmp_path / "w", ResampleConfig(tolerance=1e-12), progress=False)
+        # at share 0.3 the rates are not whole multiples of one another (at the floor they are)
+        flat = ResampleConfig(sampling_target_share=0.3, tolerance=1e-12)
+        resample_dataset(labelled, tmp_path / "w", flat, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == [
         "bare",
         "taken",

@@ -7,9 +7,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-TARGET_SHARE = 0.3
+TARGET_SHARE = 0.1
 """The sampler's default target share with temperature auto (arfm train's
---data.sampling_target_share and arfm resample's), as measured in docs/algorithm.md."""
+--data.sampling_target_share and arfm resample's): the best of the shares compared on held-out
+evaluation states of both bench suites (docs/algorithm.md)."""
 
 
 @dataclass(frozen=True)
