@@ -42,7 +42,7 @@ class DataConfig:
     sampling_temperature: float | Literal["auto"] = 1.0
     """Temperature of advantage sampling, in units of the (standardised) advantage; auto: the temperature at which the sampler draws from sampling_target_share of the frames (docs/algorithm.md)."""
     sampling_target_share: float = TARGET_SHARE
-    """sampling_temperature auto: the effective share of the frames, 1 / (N sum p_i^2), the sampler draws from (1: uniform); 0.1: the best of 0.05-0.3 over both bench suites on held-out evaluation states (docs/algorithm.md)."""
+    """sampling_temperature auto: the effective share of the frames, 1 / (N sum p_i^2), the sampler draws from (1: uniform); the default is the share measured best on both bench suites (docs/algorithm.md)."""
     sampling_unit: Literal["frame", "episode"] = "frame"
     """The advantage a frame is drawn by: its own R*, or the mean R* of its episode."""
     augment: bool = True
