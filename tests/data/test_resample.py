@@ -217,12 +217,19 @@ def test_cli_writes_the_dataset_and_reports_the_distance(labelled, tmp_path, cap
     out = tmp_path / "adv"
     argv = ["resample", "--dataset", str(labelled), "--out", str(out), "--progress", "false"]
     assert main([*argv, "--scale", "2"]) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
+    # 9 episodes per task: the default share 0.1 is below what the data reaches, and it says so
+    assert "cannot draw from as few as 0.1" in captured.err
+    assert "--sampling_target_share of at least 0.11" in captured.err
     record = json.loads((out / RESAMPLE_FILE).read_text())
     assert f"{record['total_variation']:.3f} (total variation)" in text
     assert record["scale"] == 2.0 and f"{record['frames']} frames" in text
     assert main(argv) == 2
     assert "exists already" in capsys.readouterr().err
+    wide = ["--sampling_target_share", "0.3", "--scale", "2", "--out", str(tmp_path / "wide")]
+    assert main([*argv[:3], *wide, "--progress", "false"]) == 0
+    assert "cannot draw" not in capsys.readouterr().err
 
 
 @LEROBOT

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import math
+import warnings
 
 import pytest
 import torch
@@ -14,6 +15,7 @@ from arfm.train.config import DataConfig
 from arfm.train.loop import Trainer, TrainingError
 from arfm.train.sampling import (
     AdvantageSampler,
+    ShareShortfallWarning,
     advantage_probabilities,
     effective_share,
     temperature_for_share,
@@ -130,6 +132,32 @@ def test_auto_temperature_draws_from_the_target_share(share):
     assert torch.equal(same.rows(3, 0), sampler.rows(3, 0))  # auto is that fixed temperature
     with pytest.raises(ValueError, match="sampling_target_share"):
         DataConfig(sampling_target_share=0.0)
+
+
+def test_a_target_share_below_the_datas_floor_warns_and_names_the_floor():
+    """Two tasks of 3 episodes each: the narrowest draw is each task's best episode alone, a
+    third of the frames, so a target of 0.1 cannot be met and says so; 0.5 can, silently."""
+    episode = torch.repeat_interleave(torch.arange(6), 4)
+    task = (episode % 2).long()
+    adv = torch.tensor([0.0, 1.0, 2.0, 3.0, -1.0, 0.5]).repeat_interleave(4)
+    data = DataConfig(
+        batch_size=8, sampling="advantage", sampling_unit="episode",
+        sampling_temperature="auto", sampling_target_share=0.1,
+    )  # fmt: skip
+    with pytest.warns(ShareShortfallWarning, match=r"as few as 0\.1 .* draws from 0\.333") as rec:
+        narrow = AdvantageSampler(adv, task, episode, data, world=1, seed=0)
+    assert "--data.sampling_target_share of at least 0.33" in str(rec[0].message)
+    assert narrow.effective_fraction == pytest.approx(1 / 3, rel=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        wide = dataclasses.replace(data, sampling_target_share=0.5)
+        assert AdvantageSampler(adv, task, episode, wide, 1, 0).effective_fraction == (
+            pytest.approx(0.5, rel=1e-6)
+        )
+        # a fixed temperature asks for no share: nothing to fall short of
+        AdvantageSampler(
+            adv, task, episode, dataclasses.replace(data, sampling_temperature=1e-3), 1, 0
+        )
 
 
 def test_config_rejects_bad_sampling_settings():

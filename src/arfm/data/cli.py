@@ -54,6 +54,14 @@ def run(args: argparse.Namespace) -> int:
         f"sampler: T = {r.temperature:.3g}, drawing from {r.effective_share:.2f} of the frames; "
         f"uniform draws from the result are {r.total_variation:.3f} (total variation) from it"
     )
+    if cfg.sampling_temperature == "auto":
+        from arfm.train.sampling import share_shortfall
+
+        shortfall = share_shortfall(
+            r.effective_share, cfg.sampling_target_share, "--sampling_target_share"
+        )
+        if shortfall:
+            print(f"arfm resample: note: {shortfall}", file=sys.stderr)
     if r.videos_copied:
         print(f"{r.videos_copied} video file(s) copied (they could not be hard-linked)")
     print(

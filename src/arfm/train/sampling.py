@@ -17,10 +17,15 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
 import torch
 
 SEED_STRIDE = 1_000_003
+
+
+class ShareShortfallWarning(UserWarning):
+    """Advantage sampling draws from more of the frames than its target share asks."""
 
 
 class EpochSampler:
@@ -118,6 +123,24 @@ def temperature_for_share(
     return math.exp(0.5 * (lo + hi))
 
 
+def share_shortfall(
+    reached: float, target: float, option: str = "--data.sampling_target_share"
+) -> str | None:
+    """Why the sampler draws from more than ``target`` of the frames, or None when it reaches it.
+
+    The narrowest distribution :func:`advantage_probabilities` reaches (T at its lower bound)
+    draws each task's best-scored unit alone, so a task of n episodes sampled by episode never
+    goes below about 1/n of its frames: a target under that gets that floor."""
+    if reached <= target * 1.01:
+        return None
+    return (
+        f"the sampler cannot draw from as few as {target:g} of the frames: at its lowest "
+        f"temperature it draws from {reached:.3g} of them (each task's best-scored episodes alone; "
+        f"a task with n episodes stays above about 1/n). Give {option} of at least "
+        f"{reached:.2g}, or more demonstrations per task, to say what is meant"
+    )
+
+
 class AdvantageSampler:
     """Frame positions drawn i.i.d. (with replacement) from :func:`advantage_probabilities`."""
 
@@ -142,6 +165,10 @@ class AdvantageSampler:
             advantages, task_index, episode_index, self.temperature, data.sampling_unit
         )
         self.batch, self.world, self.seed = data.batch_size, world, seed
+        if data.sampling_temperature == "auto":
+            shortfall = share_shortfall(self.effective_fraction, data.sampling_target_share)
+            if shortfall:
+                warnings.warn(shortfall, ShareShortfallWarning, stacklevel=2)
 
     @functools.cached_property
     def effective_fraction(self) -> float:
