@@ -51,6 +51,21 @@ def test_a_region_gets_the_section_it_names_and_only_it(tmp_path):
     assert whole == f"<!-- table: results/x/tables.md -->\n{TABLES.strip()}\n<!-- end table -->"
 
 
+def test_a_regions_relative_links_point_at_the_same_files_from_the_page(tmp_path):
+    tool = _tool()
+    (tmp_path / "results" / "x").mkdir(parents=True)
+    (tmp_path / "results" / "x" / "tables.md").write_text(
+        "![plot](sampling.png) [up](../y/curve.md) [web](https://a.b/c) [here](#top)\n"
+    )
+    region = "<!-- table: results/x/tables.md -->\n<!-- end table -->"
+    built = tool.fill(region, tmp_path, "docs/results.md")
+    assert "![plot](../results/x/sampling.png)" in built
+    assert "[up](../results/y/curve.md)" in built
+    assert "[web](https://a.b/c) [here](#top)" in built
+    assert "![plot](results/x/sampling.png)" in tool.fill(region, tmp_path, "README.md")
+    assert tool.fill(built, tmp_path, "docs/results.md") == built
+
+
 def test_a_region_naming_a_missing_section_or_file_is_an_error(tmp_path):
     tool = _tool()
     (tmp_path / "results" / "x").mkdir(parents=True)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
+import os
 import re
 import shlex
 import shutil
@@ -206,15 +207,35 @@ def write_headline(root: Path) -> None:
         (root / HEADLINE).write_text(text)
 
 
-def fill(page: str, root: Path) -> str:
-    """The page with every generated region replaced by the section it names (files under
-    ``root``)."""
+LINK = re.compile(r"(!?\[[^\]]*\]\()([^)\s]+)(\))")
+"""A markdown link or image, its target in the second group."""
+
+
+def rebase_links(text: str, source: str, page: str) -> str:
+    """``text`` of the file ``source`` with its relative link targets rewritten to point at the
+    same files from the page ``page`` (both relative to the repository), e.g. a tables.md's
+    ``![plot](sampling.png)`` as ``../results/x/sampling.png`` in docs/results.md."""
+
+    def target(m: re.Match) -> str:
+        link = m.group(2)
+        if re.match(r"^([a-z][a-z0-9+.-]*:|#|/)", link):  # a URL, an anchor, an absolute path
+            return m.group(0)
+        moved = os.path.relpath(Path(source).parent / link, Path(page).parent)
+        return f"{m.group(1)}{Path(moved).as_posix()}{m.group(3)}"
+
+    return LINK.sub(target, text)
+
+
+def fill(page: str, root: Path, name: str | Path = "README.md") -> str:
+    """The page (its text; ``name``: its path in the repository, for its links) with every
+    generated region replaced by the section it names (files under ``root``)."""
 
     def body(m: re.Match) -> str:
         path = root / m.group("file")
         if not path.is_file():
             raise ValueError(f"a region names {m.group('file')}, which does not exist")
         text = section(path.read_text(), m.group("section"), m.group("file"))
+        text = rebase_links(text, m.group("file"), str(name))
         head = m.group(0).split("\n", 1)[0]
         return f"{head}\n{text}\n<!-- end table -->"
 
@@ -248,7 +269,7 @@ def check() -> list[str]:
                 problems.append(_diff(committed, (copy / HEADLINE).read_text(), str(HEADLINE)))
         for name in PAGES:
             page = (ROOT / name).read_text()
-            built = fill(page, copy)
+            built = fill(page, copy, name)
             if built != page:
                 problems.append(_diff(page, built, str(name)))
     return problems
@@ -271,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rebuilt {folder.relative_to(ROOT)}")
     write_headline(ROOT)
     for name in PAGES:
-        (ROOT / name).write_text(fill((ROOT / name).read_text(), ROOT))
+        (ROOT / name).write_text(fill((ROOT / name).read_text(), ROOT, name))
         print(f"filled {name}")
     return 0
 

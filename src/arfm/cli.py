@@ -68,7 +68,7 @@ _SUBCOMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Ru
         *_lazy("arfm.train.cli"),
     ),
     "bench": (
-        "the paper's experiments: multi-task, perturbation, few-shot, continual, ablation",
+        "the paper's experiments (multi-task, perturbation, few-shot, continual, ablation) and sampling",
         *_lazy("arfm.bench.cli"),
     ),
     "label": (
