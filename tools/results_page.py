@@ -104,17 +104,25 @@ def _path(folder: Path, root: Path) -> str:
 
 
 def rebuild(results: Path) -> list[Path]:
-    """Rebuild every folder of ``results`` that records how; returns those folders."""
-    done = []
-    for folder in sorted(p for p in results.iterdir() if p.is_dir()):
-        argv = rebuild_command(folder, results.parent)
-        if argv is None:
-            continue
-        run = subprocess.run(argv, capture_output=True, text=True, cwd=results.parent)
-        if run.returncode != 0:
-            raise RuntimeError(f"rebuilding {folder} failed ({' '.join(argv)}):\n{run.stderr}")
-        done.append(folder)
-    return done
+    """Rebuild every folder of ``results`` that records how; returns those folders. The folders
+    are independent (each command writes only its own), so they are rebuilt a few at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = [
+        (folder, argv)
+        for folder in sorted(p for p in results.iterdir() if p.is_dir())
+        if (argv := rebuild_command(folder, results.parent)) is not None
+    ]
+
+    def run(job: tuple[Path, list[str]]) -> Path:
+        folder, argv = job
+        done = subprocess.run(argv, capture_output=True, text=True, cwd=results.parent)
+        if done.returncode != 0:
+            raise RuntimeError(f"rebuilding {folder} failed ({' '.join(argv)}):\n{done.stderr}")
+        return folder
+
+    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+        return list(pool.map(run, jobs))
 
 
 def section(text: str, heading: str | None, where: str) -> str:

@@ -76,6 +76,7 @@ def test_the_section_counts_episodes_compute_and_machines_from_the_files(tmp_pat
         _summary(tmp_path / "b.json", train_seconds=1500.0, machine=machine),
         _summary(tmp_path / "c.json", steps=200),  # no sum, no machine: 200 × 0.5 s
     ]
+    shared = [*summaries, _summary(tmp_path / "d.json", train_seconds=10.0, trained_in="runs/x")]
     evals = []
     for i, seconds in enumerate((100.0, 260.0)):
         evals.append(tmp_path / f"e{i}.json")
@@ -92,6 +93,10 @@ def test_the_section_counts_episodes_compute_and_machines_from_the_files(tmp_pat
         "Machine: 2 cores of Some CPU, 1 torch thread, no GPU (2 trainings); not recorded (1 "
         in text
     )
+    assert "of them another run's training" not in text
+    linked = provenance.section(cfg, pooled, shared, evals)
+    assert "4 trainings of 100 to 200 steps" in linked
+    assert "), 1 of them another run's training of the same configuration" in linked
 
 
 def test_the_machine_record_says_what_the_process_runs_on():
@@ -121,6 +126,16 @@ def test_a_summary_records_the_machine_only_for_training_done_in_its_process(tmp
     assert trained["machine"] == describe()
     # written once: a later call reads it back, whatever it is asked
     assert summarise_run(run, tmp_path / "a.json", machine=True) == reused
+    # the run folder's own record of its machine wins, and a linked run names its trainer
+    from arfm.bench.stages import MACHINE_FILE
+    from arfm.bench.twins import TWIN_FILE
+
+    there = {"cpu": "Elsewhere", "cores": 64, "torch_threads": 8, "gpu": ""}
+    (run / MACHINE_FILE).write_text(json.dumps(there))
+    (run / TWIN_FILE).write_text(json.dumps({"run": "runs/goal/fm-k20/seed0"}))
+    linked = summarise_run(run, tmp_path / "c.json", machine=True)
+    assert linked["machine"] == there and linked["trained_in"] == "runs/goal/fm-k20/seed0"
+    assert "trained_in" not in trained
 
 
 def test_the_section_says_what_a_cell_of_the_protocol_pools():

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm import config as cfg_io
-from arfm.bench import layout, provenance, stages
+from arfm.bench import layout, provenance, stages, twins
 from arfm.bench.parallel import Task, job_count, run_tasks
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool, read_seeds
 from arfm.data.episodes import COLLECTION_FILE
@@ -306,8 +306,10 @@ SUMMARY_KEYS = (
 def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
     """The small record of a training run kept beside its evaluations (and in results/): its
     length, over the last 10% of its steps the mean of each diagnostic it logged, the time of
-    its steps (their median and their sum, without start-up and checkpoints) and, with
-    ``machine`` (by the process that has just trained it), the machine (arfm.machine). Written
+    its steps (their median and their sum, without start-up and checkpoints), the machine that
+    trained it (the run folder's record, stages.MACHINE_FILE; where there is none and
+    ``machine`` is set, by the process that has just trained it, this one's) and, for a run
+    linked from its twin (arfm.bench.twins), the folder of the run that trained it. Written
     once; None when the run has no log."""
     if path.is_file():
         return json.loads(path.read_text())
@@ -323,10 +325,15 @@ def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
         "seconds_per_step_median": sorted(times)[len(rows) // 2],
         "train_seconds": round(sum(times), 1),
     }
-    if machine:
+    recorded = run / stages.MACHINE_FILE
+    if recorded.is_file():  # the machine that trained it, also for a run linked from its twin
+        out["machine"] = json.loads(recorded.read_text())
+    elif machine:
         from arfm.machine import describe
 
         out["machine"] = describe()
+    if (twin := twins.twin_of(run)) is not None:
+        out["trained_in"] = twin
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, out)
     return out

@@ -86,7 +86,14 @@ def section(
         )
         if estimated:
             text += f"; {len(estimated)} run(s) recorded no sum: their steps × their median"
-        lines.append(text + ")")
+        text += ")"
+        shared = sum("trained_in" in r for r in records)
+        if shared:
+            text += (
+                f", {shared} of them another run's training of the same configuration under the "
+                "same --out, trained once (`trained_in` in their summaries)"
+            )
+        lines.append(text)
     evals = [json.loads(p.read_text()) for p in evaluations]
     timed = [e["eval/seconds"] for e in evals if "eval/seconds" in e]
     if timed:

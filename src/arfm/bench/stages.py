@@ -393,12 +393,21 @@ def trained(run: Path, steps: int) -> bool:
         return False
 
 
+MACHINE_FILE = "train_machine.json"
+"""In a run folder the bench trained: the machine that trained it (arfm.machine.describe)."""
+
+
 def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> bool:
-    """Train (or resume) the run in ``out`` to ``cfg.steps``; False where a checkpoint at that
-    length is there already and nothing was trained."""
+    """Train (or resume) the run in ``out`` to ``cfg.steps``; False where nothing was trained: a
+    checkpoint at that length is there already, or another run under the bench's --out holds
+    this very training and ``out`` is made from it (arfm.bench.twins)."""
+    from arfm.bench import twins
+    from arfm.io import atomic_write_json
+    from arfm.machine import describe
     from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
     from arfm.train.loop import Trainer
 
+    config = train_config(cfg, data, method, out)
     resume = False
     try:
         ckpt = resolve_checkpoint(out)
@@ -407,9 +416,14 @@ def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> bool
             return False
         resume = True
     except FileNotFoundError:
-        pass
+        twin = twins.find_twin(Path(cfg.out), config)
+        if twin is not None:
+            say(f"train {method}: {twin} is this training (the same configuration): linked")
+            twins.link_twin(twin, out)
+            return False
     say(f"training {method} ({cfg.steps} steps{', resuming' if resume else ''}) in {out}")
-    Trainer(train_config(cfg, data, method, out), resume=resume, progress=cfg.progress).fit()
+    Trainer(config, resume=resume, progress=cfg.progress).fit()
+    atomic_write_json(out / MACHINE_FILE, describe())
     return True
 
 

@@ -89,10 +89,11 @@ def _check_steps(out: Path, config: TrainConfig, at: int) -> None:
         )
 
 
-def _check_same_config(out: Path, config: TrainConfig, saved: TrainConfig, state: dict) -> None:
-    """Only the length of the run (and where its metrics go besides train_log.jsonl) may change
-    on resume; anything else would not be "exact". The folder may have moved (run.out), and the
-    dataset too if it holds the same data."""
+def as_saved(config: TrainConfig, saved: TrainConfig, state: dict) -> TrainConfig:
+    """``config`` with what may differ from a saved run that it continues set to the saved
+    run's: the length of the run, where its metrics go besides train_log.jsonl, its folder
+    (run.out: a run folder may move), its thread count, and the dataset's folder where it holds
+    the same data. ``config`` continues the run exactly where the result equals ``saved``."""
     run = dataclasses.replace(
         config.run, steps=saved.run.steps, out=saved.run.out, threads=saved.run.threads,
         tensorboard=saved.run.tensorboard,
@@ -102,6 +103,13 @@ def _check_same_config(out: Path, config: TrainConfig, saved: TrainConfig, state
         mine = dataclasses.replace(
             mine, data=dataclasses.replace(mine.data, dataset=saved.data.dataset)
         )
+    return mine
+
+
+def _check_same_config(out: Path, config: TrainConfig, saved: TrainConfig, state: dict) -> None:
+    """Only the length of the run (and where its metrics go besides train_log.jsonl) may change
+    on resume; anything else would not be "exact" (:func:`as_saved`)."""
+    mine = as_saved(config, saved, state)
     if mine != saved:
         was, now = cfg_io.flatten(saved), cfg_io.flatten(mine)
         diffs = [f"--{k} ({was[k]!r} in the run, {now[k]!r} now)" for k in was if was[k] != now[k]]
