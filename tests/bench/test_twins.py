@@ -18,7 +18,8 @@ def _files(folder):
 
 
 @pytest.mark.sim
-def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_bench_out):
+def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_bench_out, capsys):
+    from arfm.cli import main
     from arfm.train.checkpoint import CHECKPOINTS, checkpoint_step, resolve_checkpoint
     from arfm.train.loop import Trainer
 
@@ -28,11 +29,20 @@ def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_b
         pipeline_config(cfg, "tiny", 0), train=(("data.episodes_per_task", 2),)
     )
     data = out / "data" / "tiny"
-    # the few-shot run at k = 2, then a continual chain's first stage of the same settings
-    first = out / "runs" / "tiny" / "fm-k2" / "seed0"
+    # a run of the few-shot protocol's fm-k2 settings, in a folder of another name
+    first = out / "runs" / "probe" / "fm" / "seed0"
     assert stages.stage_train(dc, data, "fm", first)
     machine = json.loads((first / stages.MACHINE_FILE).read_text())
-    second = out / "runs" / "continual" / "T2" / "fm" / "seed0" / "stage1"
+    # the plan says which trainings it will link instead of training
+    dry = ["bench", "--protocol", "fewshot", "--preset", "ci", "--seeds", "0", "--methods",
+           "fm,arfm", "--out", str(out), "--dry_run", "true"]  # fmt: skip
+    assert main(dry) == 0
+    printed = capsys.readouterr().out
+    assert f"  [link] train tiny fm-k2 seed 0 (= {first}: linked, not trained)\n" in printed
+    assert "  [todo] train tiny fm-k1 seed 0\n" in printed
+    assert "  [todo] train tiny arfm-k2 seed 0\n" in printed
+    assert "; 1 trainings to link from finished runs of the same training" in printed
+    second = out / "runs" / "tiny" / "fm-k2" / "seed0"
     second.mkdir(parents=True)
     (second / "train_log.jsonl").write_text("")  # a start cut short before its first checkpoint
     assert not stages.stage_train(dc, data, "fm", second)
@@ -50,6 +60,8 @@ def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_b
     assert not list(second.parent.glob(".*"))  # nothing left of the linking
     with pytest.raises(ValueError, match="holds a run already"):
         link_twin(first, second)
+    assert main(dry) == 0
+    assert "  [done] train tiny fm-k2 seed 0\n" in capsys.readouterr().out
 
     config = stages.train_config(dc, data, "fm", out / "runs" / "other")
     assert find_twin(out, config) in (first, second)

@@ -49,8 +49,14 @@ def run(args: argparse.Namespace) -> int:
             protocols.check_bench(cfg)
             items = protocols.plan(cfg)
             for item in items:
-                print(f"  [{'done' if item['done'] else 'todo'}] {item['what']}")
-            print(f"{sum(i['done'] for i in items)} of {len(items)} done")
+                state = "done" if item["done"] else "link" if "twin" in item else "todo"
+                print(f"  [{state}] {item['what']}")
+            linked = sum(not i["done"] and "twin" in i for i in items)
+            print(
+                f"{sum(i['done'] for i in items)} of {len(items)} done"
+                + (f"; {linked} trainings to link from finished runs of the same training"
+                   if linked else "")
+            )  # fmt: skip
             return 0
         report = action.report_only
         if action.keep:

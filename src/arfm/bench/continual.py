@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from arfm.bench import layout, protocols, stages
+from arfm.bench import layout, protocols, stages, twins
 from arfm.bench.protocol import Protocol, Report
 from arfm.bench.report import (
     Cell,
@@ -234,6 +234,7 @@ def plan(spec: Spec) -> list[dict]:
     from arfm.data.labels import LABELS_FILE
 
     items = []
+    finished = twins.Finished(spec.root)
     for suite in demands(spec.sequences):
         items += protocols.data_items(spec.root, suite)
     merged = {}
@@ -254,9 +255,13 @@ def plan(spec: Spec) -> list[dict]:
                     run = run_dir(spec.root, seq, method, seed, i)
                     trained = stages.trained(run, spec.base(stage.suites[0], seed).steps)
                     done = trained or all(p.is_file() for p in evals)
-                    items.append(
-                        {"what": f"train {seq} {method} seed {seed} stage {i + 1}", "done": done}
-                    )
+                    item = {"what": f"train {seq} {method} seed {seed} stage {i + 1}", "done": done}
+                    if not done:
+                        before = "" if i == 0 else str(run_dir(spec.root, seq, method, seed, i - 1))
+                        cfg = stage_config(spec, stage, seed, before)
+                        config = stages.train_config(cfg, stage_data(spec.root, stage), method, run)
+                        protocols.twin_item(item, finished, config)
+                    items.append(item)
                     for s, p in zip(seen(stages_, i), evals, strict=True):
                         items.append(
                             {

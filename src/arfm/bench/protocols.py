@@ -179,31 +179,45 @@ def prepare_suite(cfg: BenchConfig, suite: str) -> Path:
 def plan_units(cfg: BenchConfig) -> list[dict]:
     """Each suite's data, then every (unit, seed): its training and its evaluations."""
     root = Path(cfg.out)
+    finished = twins.Finished(root)
     items = []
     for suite in cfg.suites:
         # finished suites need no data (results/ copies)
         items += data_items(root, suite, needed=not suite_evaluated(cfg, suite))
-        for method in cfg.names:
+        for name, method, unit in cfg.units:
             for seed in cfg.seeds:
-                run = layout.run_dir(root, suite, method, seed)
+                run = layout.run_dir(root, suite, name, seed)
                 evaluated = all(
-                    layout.eval_path(root, suite, method, seed, s).is_file() for s in cfg.noise
+                    layout.eval_path(root, suite, name, seed, s).is_file() for s in cfg.noise
                 )
-                items.append(
-                    {
-                        "what": f"train {suite} {method} seed {seed}",
-                        "done": evaluated or stages.trained(run, cfg.scale.steps),
-                    }
-                )
+                item = {
+                    "what": f"train {suite} {name} seed {seed}",
+                    "done": evaluated or stages.trained(run, cfg.scale.steps),
+                }
+                if not item["done"]:
+                    dc = pipeline_config(cfg, suite, seed)
+                    dc = unit.configure(dc) if unit is not None else dc
+                    data = layout.data_dir(root, suite)
+                    twin_item(item, finished, stages.train_config(dc, data, method, run))
+                items.append(item)
                 for sigma in cfg.noise:
-                    path = layout.eval_path(root, suite, method, seed, sigma)
+                    path = layout.eval_path(root, suite, name, seed, sigma)
                     items.append(
                         {
-                            "what": f"eval {suite} {method} seed {seed} noise {sigma:g}",
+                            "what": f"eval {suite} {name} seed {seed} noise {sigma:g}",
                             "done": path.is_file(),
                         }
                     )
     return items
+
+
+def twin_item(item: dict, finished: twins.Finished, config) -> None:
+    """Mark a plan's training ``item`` that a finished run under the --out holds already: the
+    run will be linked from it, not trained (``item["twin"]``, its folder)."""
+    twin = finished.twin(config)
+    if twin is not None:
+        item["twin"] = str(twin)
+        item["what"] += f" (= {twin}: linked, not trained)"
 
 
 def suite_evaluated(cfg: BenchConfig, suite: str) -> bool:

@@ -37,12 +37,30 @@ TWIN_FILE = "trained_in.json"
 def find_twin(root: Path, config: TrainConfig) -> Path | None:
     """A finished run under ``root / "runs"`` trained exactly as ``config`` says (see the module
     docstring), other than ``config.run.out``; None where there is none."""
-    runs = Path(root) / "runs"
-    mine = Path(config.run.out).resolve()
-    for folder in _run_folders(runs):
-        if folder.resolve() != mine and _is_twin(folder, config):
-            return folder
-    return None
+    return Finished(root).twin(config)
+
+
+class Finished:
+    """The run folders under ``root / "runs"``, their configurations read once, for looking up
+    the twins of many configurations (a plan's)."""
+
+    def __init__(self, root: Path) -> None:
+        self.runs = Path(root) / "runs"
+        self._saved: list[tuple[Path, TrainConfig]] | None = None
+
+    def saved(self) -> list[tuple[Path, TrainConfig]]:
+        """Every run folder with the configuration it saved, in a stable order."""
+        if self._saved is None:
+            self._saved = [(f, c) for f in _run_folders(self.runs) if (c := _saved(f)) is not None]
+        return self._saved
+
+    def twin(self, config: TrainConfig) -> Path | None:
+        """The first finished run that ``config`` trains again (None: none)."""
+        mine = Path(config.run.out).resolve()
+        for folder, saved in self.saved():
+            if folder.resolve() != mine and _is_twin(folder, saved, config):
+                return folder
+        return None
 
 
 def _run_folders(runs: Path):
@@ -56,15 +74,20 @@ def _run_folders(runs: Path):
             yield Path(here)
 
 
-def _is_twin(folder: Path, config: TrainConfig) -> bool:
+def _saved(folder: Path) -> TrainConfig | None:
+    from arfm.train import checkpoint as ckpt_io
+
+    try:
+        return ckpt_io.load_config(folder / ckpt_io.CONFIG_FILE)
+    except (OSError, ValueError, TypeError):
+        return None  # not a configuration this version reads: not a twin
+
+
+def _is_twin(folder: Path, saved: TrainConfig, config: TrainConfig) -> bool:
     from arfm.train import checkpoint as ckpt_io
     from arfm.train.errors import TrainingError
     from arfm.train.resume import as_saved
 
-    try:
-        saved = ckpt_io.load_config(folder / ckpt_io.CONFIG_FILE)
-    except (OSError, ValueError, TypeError):
-        return False  # not a configuration this version reads: not a twin
     if saved.run.steps != config.run.steps:
         return False
     # first without reading the checkpoint: the configuration, the dataset's folder aside
