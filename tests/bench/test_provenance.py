@@ -96,7 +96,7 @@ def test_the_section_counts_episodes_compute_and_machines_from_the_files(tmp_pat
     assert "of them another run's training" not in text
     linked = provenance.section(cfg, pooled, shared, evals)
     assert "4 trainings of 100 to 200 steps" in linked
-    assert "), 1 of them another run's training of the same configuration" in linked
+    assert "), 1 of them (0 min) another run's training of the same configuration" in linked
 
 
 def test_the_machine_record_says_what_the_process_runs_on():
@@ -127,11 +127,10 @@ def test_a_summary_records_the_machine_only_for_training_done_in_its_process(tmp
     # written once: a later call reads it back, whatever it is asked
     assert summarise_run(run, tmp_path / "a.json", machine=True) == reused
     # the run folder's own record of its machine wins, and a linked run names its trainer
-    from arfm.bench.stages import MACHINE_FILE
-    from arfm.bench.twins import TWIN_FILE
+    from arfm.bench.twins import RECORD, TWIN_FILE
 
     there = {"cpu": "Elsewhere", "cores": 64, "torch_threads": 8, "gpu": ""}
-    (run / MACHINE_FILE).write_text(json.dumps(there))
+    (run / RECORD).write_text(json.dumps({"machine": there, "dataset": "v2:x", "labels": None}))
     (run / TWIN_FILE).write_text(json.dumps({"run": "runs/goal/fm-k20/seed0"}))
     linked = summarise_run(run, tmp_path / "c.json", machine=True)
     assert linked["machine"] == there and linked["trained_in"] == "runs/goal/fm-k20/seed0"

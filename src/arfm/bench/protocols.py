@@ -194,7 +194,7 @@ def plan_units(cfg: BenchConfig) -> list[dict]:
                     "what": f"train {suite} {name} seed {seed}",
                     "done": evaluated or stages.trained(run, cfg.scale.steps),
                 }
-                if not item["done"]:
+                if not item["done"] and twins.linkable(run):
                     dc = pipeline_config(cfg, suite, seed)
                     dc = unit.configure(dc) if unit is not None else dc
                     data = layout.data_dir(root, suite)
@@ -321,7 +321,7 @@ def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
     """The small record of a training run kept beside its evaluations (and in results/): its
     length, over the last 10% of its steps the mean of each diagnostic it logged, the time of
     its steps (their median and their sum, without start-up and checkpoints), the machine that
-    trained it (the run folder's record, stages.MACHINE_FILE; where there is none and
+    trained it (the run folder's record, twins.RECORD; where there is none and
     ``machine`` is set, by the process that has just trained it, this one's) and, for a run
     linked from its twin (arfm.bench.twins), the folder of the run that trained it. Written
     once; None when the run has no log."""
@@ -339,9 +339,9 @@ def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
         "seconds_per_step_median": sorted(times)[len(rows) // 2],
         "train_seconds": round(sum(times), 1),
     }
-    recorded = run / stages.MACHINE_FILE
-    if recorded.is_file():  # the machine that trained it, also for a run linked from its twin
-        out["machine"] = json.loads(recorded.read_text())
+    record = twins.read_record(run)
+    if record is not None and record.get("machine"):  # also for a run linked from its twin
+        out["machine"] = record["machine"]
     elif machine:
         from arfm.machine import describe
 

@@ -87,11 +87,13 @@ def section(
         if estimated:
             text += f"; {len(estimated)} run(s) recorded no sum: their steps × their median"
         text += ")"
-        shared = sum("trained_in" in r for r in records)
+        shared = [r for r in records if "trained_in" in r]
         if shared:
+            hours = _hours(sum(r.get("train_seconds", 0.0) for r in shared))
             text += (
-                f", {shared} of them another run's training of the same configuration under the "
-                "same --out, trained once (`trained_in` in their summaries)"
+                f", {len(shared)} of them ({hours}) another run's training of the same "
+                "configuration under the same --out, trained once for both (`trained_in` in "
+                "their summaries)"
             )
         lines.append(text)
     evals = [json.loads(p.read_text()) for p in evaluations]

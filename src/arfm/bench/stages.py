@@ -393,17 +393,12 @@ def trained(run: Path, steps: int) -> bool:
         return False
 
 
-MACHINE_FILE = "train_machine.json"
-"""In a run folder the bench trained: the machine that trained it (arfm.machine.describe)."""
-
-
 def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> bool:
     """Train (or resume) the run in ``out`` to ``cfg.steps``; False where nothing was trained: a
     checkpoint at that length is there already, or another run under the bench's --out holds
-    this very training and ``out`` is made from it (arfm.bench.twins)."""
+    this very training and ``out`` is made from it (arfm.bench.twins). A run trained here gets
+    the bench's record (its machine, data and labels: twins.RECORD)."""
     from arfm.bench import twins
-    from arfm.io import atomic_write_json
-    from arfm.machine import describe
     from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
     from arfm.train.loop import Trainer
 
@@ -416,14 +411,17 @@ def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> bool
             return False
         resume = True
     except FileNotFoundError:
-        twin = twins.find_twin(Path(cfg.out), config)
+        twin = twins.find_twin(Path(cfg.out), config) if twins.linkable(out) else None
         if twin is not None:
             say(f"train {method}: {twin} is this training (the same configuration): linked")
-            twins.link_twin(twin, out)
+            twins.link_twin(twin, out, config, Path(cfg.out))
             return False
     say(f"training {method} ({cfg.steps} steps{', resuming' if resume else ''}) in {out}")
-    Trainer(config, resume=resume, progress=cfg.progress).fit()
-    atomic_write_json(out / MACHINE_FILE, describe())
+    labels = twins.labels_digest(data)
+    trainer = Trainer(config, resume=resume, progress=cfg.progress)
+    (out / twins.TWIN_FILE).unlink(missing_ok=True)  # trained here from now on
+    trainer.fit()
+    twins.write_record(out, trainer.dataset_fingerprint, labels)
     return True
 
 

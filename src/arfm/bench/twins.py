@@ -2,25 +2,31 @@
 
 Protocols share some runs exactly: the continual protocol's first stage on k demonstrations of
 one suite is the few-shot protocol's run at that k; the ablation's arm at the preset's λ is the
-perturbation protocol's arfm. Before a bench trains a run from scratch, :func:`find_twin` looks
-under ``OUT/runs`` for a *twin*: a finished run whose ``train_config.json`` is this run's but for
-what a resume may change (:func:`arfm.train.resume.as_saved`: the run folder, the thread count,
-where metrics go besides the log), with the same number of steps, trained to its last step, on a
-dataset of the same content (the fingerprint its checkpoint recorded). The labels are not part
-of that fingerprint; a bench keeps one labelling per suite under an --out (the label record of
-:mod:`arfm.bench.stages`), so a twin under the same --out trained on the same labels.
+perturbation protocol's arfm. Before a bench trains a run from scratch into a folder that does
+not exist yet (or is empty), :func:`find_twin` looks under ``OUT/runs`` for a *twin*: a run the
+bench trained whose ``train_config.json`` is this run's but for what a resume may change
+(:func:`arfm.train.resume.as_saved`: the run folder, the thread count, where metrics go besides
+the log), with the same number of steps, checkpointed at that step, and whose :data:`RECORD`
+says it trained on data of the same content (the dataset's fingerprint) with the same labels
+(a digest of the label table), on a machine of the same kind (with or without a GPU, which
+decides mixed precision). A run without that record (not trained by the bench, or trained
+before it wrote one) is nobody's twin.
 
-:func:`link_twin` makes the new run folder from the twin's: its checkpoints hard-linked (a
-checkpoint folder is never written again once it is there; a resumed run adds new ones), its
-top-level files copied (a resumed run rewrites its log and configuration), and
-:data:`TWIN_FILE` saying which run trained it, which the run's training summary and the report
-repeat. Evaluations are not shared: each protocol evaluates its own folder.
+:func:`link_twin` makes the new run folder from the twin's, as training it to that step would
+have: the checkpoints up to the step hard-linked (a checkpoint folder is never written again once
+it is there; a resumed run adds new ones), ``last`` pointing at the step, the log cut at it and
+the other top-level files copied (a resumed run rewrites them), this run's own configuration,
+and :data:`TWIN_FILE` naming the run that trained it (relative to the --out), which the run's
+training summary and the report repeat. Training into the folder later (a resume, a longer
+run) removes that file: the run is then partly its own. Evaluations are not shared: each
+protocol evaluates its own folder.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -30,37 +36,105 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from arfm.train.config import TrainConfig
 
+RECORD = "bench_training.json"
+"""In a run folder the bench trained: ``machine`` (arfm.machine.describe), ``dataset`` (the
+content fingerprint of the data it trained on) and ``labels`` (:func:`labels_digest`)."""
 TWIN_FILE = "trained_in.json"
-"""In a linked run folder: ``{"run": the folder of the run that trained it}``."""
+"""In a linked run folder: ``{"run": the run that trained it, relative to the --out}``."""
+
+
+def labels_digest(dataset: str | Path) -> str | None:
+    """SHA-256 of a dataset's label table (None: it has none)."""
+    from arfm.data.labels import LABELS_FILE
+
+    path = Path(dataset) / LABELS_FILE
+    if not path.is_file():
+        return None
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return "sha256:" + digest.hexdigest()
+
+
+def write_record(run: Path, dataset_fingerprint: str, labels: str | None) -> None:
+    """The :data:`RECORD` of a run the bench has just trained in this process."""
+    from arfm.io import atomic_write_json
+    from arfm.machine import describe
+
+    record = {"machine": describe(), "dataset": dataset_fingerprint, "labels": labels}
+    atomic_write_json(Path(run) / RECORD, record)
+
+
+def read_record(run: Path) -> dict | None:
+    with contextlib.suppress(OSError, ValueError):
+        record = json.loads((Path(run) / RECORD).read_text())
+        return record if isinstance(record, dict) else None
+    return None
+
+
+def linkable(out: Path) -> bool:
+    """Whether ``out`` may be made from a twin: it does not exist yet, or is an empty folder
+    (a folder with anything in it, a start cut short among them, is trained as it is)."""
+    return not os.path.lexists(out) or (out.is_dir() and not any(out.iterdir()))
 
 
 def find_twin(root: Path, config: TrainConfig) -> Path | None:
-    """A finished run under ``root / "runs"`` trained exactly as ``config`` says (see the module
+    """A run under ``root / "runs"`` that trained exactly as ``config`` says (see the module
     docstring), other than ``config.run.out``; None where there is none."""
     return Finished(root).twin(config)
 
 
 class Finished:
-    """The run folders under ``root / "runs"``, their configurations read once, for looking up
-    the twins of many configurations (a plan's)."""
+    """The run folders under ``root / "runs"``, their configurations and records read once, for
+    looking up the twins of many configurations (a plan's)."""
 
     def __init__(self, root: Path) -> None:
         self.runs = Path(root) / "runs"
-        self._saved: list[tuple[Path, TrainConfig]] | None = None
+        self._saved: list[tuple[Path, TrainConfig, dict]] | None = None
+        self._inputs: dict[str, tuple] = {}
 
-    def saved(self) -> list[tuple[Path, TrainConfig]]:
-        """Every run folder with the configuration it saved, in a stable order."""
+    def saved(self) -> list[tuple[Path, TrainConfig, dict]]:
+        """Every run folder with a record, its saved configuration and the record."""
         if self._saved is None:
-            self._saved = [(f, c) for f in _run_folders(self.runs) if (c := _saved(f)) is not None]
+            self._saved = []
+            for folder in _run_folders(self.runs):
+                record, saved = read_record(folder), _saved(folder)
+                if record is not None and saved is not None:
+                    self._saved.append((folder, saved, record))
         return self._saved
 
     def twin(self, config: TrainConfig) -> Path | None:
-        """The first finished run that ``config`` trains again (None: none)."""
+        """The first run that ``config`` would train again (None: none)."""
         mine = Path(config.run.out).resolve()
-        for folder, saved in self.saved():
-            if folder.resolve() != mine and _is_twin(folder, saved, config):
+        for folder, saved, record in self.saved():
+            if folder.resolve() == mine or not _same_config(saved, config):
+                continue
+            if _checkpointed_at(folder, config.run.steps) and self._same_inputs(record, config):
                 return folder
         return None
+
+    def _same_inputs(self, record: dict, config: TrainConfig) -> bool:
+        """The same data, labels and kind of machine as the record's (computed once per
+        dataset)."""
+        dataset = str(config.data.dataset)
+        if dataset not in self._inputs:
+            from arfm.data.labels import dataset_fingerprint
+            from arfm.machine import describe
+
+            try:
+                fingerprint = dataset_fingerprint(dataset)
+            except (OSError, ValueError):
+                fingerprint = None  # no dataset (yet): nothing is its twin
+            self._inputs[dataset] = (fingerprint, labels_digest(dataset), bool(describe()["gpu"]))
+        fingerprint, labels, gpu = self._inputs[dataset]
+        machine = record.get("machine") or {}
+        return (
+            fingerprint is not None
+            and record.get("dataset") == fingerprint
+            and record.get("labels") == labels
+            and bool(machine.get("gpu")) == gpu
+        )
 
 
 def _run_folders(runs: Path):
@@ -83,64 +157,84 @@ def _saved(folder: Path) -> TrainConfig | None:
         return None  # not a configuration this version reads: not a twin
 
 
-def _is_twin(folder: Path, saved: TrainConfig, config: TrainConfig) -> bool:
-    from arfm.train import checkpoint as ckpt_io
-    from arfm.train.errors import TrainingError
+def _same_config(saved: TrainConfig, config: TrainConfig) -> bool:
+    """``config`` trains as ``saved`` did, to the same step; the dataset is compared by its
+    content (the record), not its folder."""
+    from arfm.train.build import resolve_paths
     from arfm.train.resume import as_saved
 
     if saved.run.steps != config.run.steps:
         return False
-    # first without reading the checkpoint: the configuration, the dataset's folder aside
-    same_folder = dataclasses.replace(
-        config, data=dataclasses.replace(config.data, dataset=saved.data.dataset)
-    )
-    if as_saved(same_folder, saved, {}) != saved:
-        return False
     try:
-        ckpt = ckpt_io.resolve_checkpoint(folder)
-        if ckpt_io.checkpoint_step(ckpt) != config.run.steps:
-            return False  # still training, or cut short
-        state = ckpt_io.load_training_state(ckpt)
-        return as_saved(config, saved, state) == saved  # and the data: its content fingerprint
-    except (FileNotFoundError, ValueError, TrainingError):
-        return False  # no finished checkpoint, or the dataset changed since it trained
+        config = resolve_paths(config)  # as a run saves it: its paths absolute
+    except FileNotFoundError:
+        return False
+    data = dataclasses.replace(config.data, dataset=saved.data.dataset)
+    return as_saved(dataclasses.replace(config, data=data), saved, {}) == saved
 
 
-def link_twin(twin: Path, out: Path) -> None:
-    """Make the run folder ``out`` from its twin's (see the module docstring). ``out`` must hold
-    no checkpoint; a folder that a start cut short before its first checkpoint left is replaced,
-    as a fresh training would overwrite it. The folder appears whole or not at all."""
-    from arfm.io import atomic_write_json
-    from arfm.train.checkpoint import CHECKPOINTS, has_last
+def _checkpointed_at(folder: Path, steps: int) -> bool:
+    """Whether the run's last checkpoint is at ``steps`` (its folder's name: no file is read)."""
+    from arfm.train.checkpoint import checkpoint_step, resolve_checkpoint
 
-    if has_last(out / CHECKPOINTS):
-        raise ValueError(f"{out} holds a run already: it is not made from {twin}")
+    try:
+        return checkpoint_step(resolve_checkpoint(folder)) == steps
+    except (FileNotFoundError, ValueError):
+        return False
+
+
+def link_twin(twin: Path, out: Path, config: TrainConfig, root: Path) -> None:
+    """Make the run folder ``out`` (:func:`linkable`) from its twin's as training it with
+    ``config`` would have made it (see the module docstring). The folder appears whole or not
+    at all; the twin is only read."""
+    from arfm.io import atomic_write_json, pid_alive
+    from arfm.train import checkpoint as ckpt_io
+    from arfm.train.resume import cut_log
+
+    if not linkable(out):
+        raise ValueError(f"{out} is not empty: it is not made from {twin}")
+    steps = config.run.steps
+    for stale in out.parent.glob(f".{out.name}.linking-*"):  # left by a process that died
+        pid = stale.name.rpartition("-")[2]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
     tmp = out.parent / f".{out.name}.linking-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    (tmp / ckpt_io.CHECKPOINTS).mkdir(parents=True)
     try:
-        for entry in sorted(twin.iterdir()):
-            if entry.name == CHECKPOINTS:
-                shutil.copytree(
-                    entry, tmp / CHECKPOINTS, symlinks=True, copy_function=_link_or_copy,
-                    ignore=shutil.ignore_patterns(".*"),  # a checkpoint being written
-                )  # fmt: skip
-            elif entry.is_file() and not entry.is_symlink() and entry.name != TWIN_FILE:
+        source = twin / ckpt_io.CHECKPOINTS
+        for entry in sorted(source.iterdir()):
+            if entry.name.isdigit() and entry.is_dir() and int(entry.name) <= steps:
+                shutil.copytree(entry, tmp / ckpt_io.CHECKPOINTS / entry.name,
+                                copy_function=_link_or_copy)  # fmt: skip
+        os.symlink(ckpt_io.step_name(steps), tmp / ckpt_io.CHECKPOINTS / ckpt_io.LAST)
+        for entry in sorted(twin.iterdir()):  # the log, diagnostics, the record; not locks
+            own = entry.name in (ckpt_io.CONFIG_FILE, TWIN_FILE) or entry.name.startswith(".")
+            if entry.is_file() and not entry.is_symlink() and not own:
                 shutil.copy2(entry, tmp / entry.name)
-        origin = twin_of(twin) or str(twin)
+        from arfm.train.build import resolve_paths
+
+        ckpt_io.save_config(tmp / ckpt_io.CONFIG_FILE, resolve_paths(config))
+        if (tmp / "train_log.jsonl").is_file():
+            cut_log(tmp / "train_log.jsonl", steps)
+        origin = twin_of(twin) or _relative(twin, root)
         atomic_write_json(tmp / TWIN_FILE, {"run": origin})
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+        os.replace(tmp, out)  # onto nothing or an empty folder
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 def twin_of(run: Path) -> str | None:
-    """The folder of the run that trained the linked run ``run`` (None: ``run`` trained itself)."""
+    """The run that trained the linked run ``run`` (None: ``run`` trained itself)."""
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
         return str(json.loads((Path(run) / TWIN_FILE).read_text())["run"])
     return None
+
+
+def _relative(path: Path, root: Path) -> str:
+    with contextlib.suppress(ValueError):
+        return str(path.resolve().relative_to(Path(root).resolve()))
+    return str(path)
 
 
 def _link_or_copy(src: str, dst: str) -> None:
