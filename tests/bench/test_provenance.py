@@ -145,3 +145,32 @@ def test_the_section_says_what_a_cell_of_the_protocol_pools():
     )
     units = BenchConfig(protocol="fewshot", preset="ci", seeds=(0,), out="f")
     assert "(one method, suite and noise level, its" in provenance.section(units, pooled, [], [])
+
+
+def test_the_plan_says_what_is_left_and_about_how_long_it_takes(tmp_path):
+    items = [
+        {"what": "collect tiny", "done": True},
+        {"what": "train tiny fm seed 0", "done": True},
+        {"what": "eval tiny fm seed 0 noise 0", "done": True},
+        {"what": "train tiny arfm seed 0", "done": False},
+        {"what": "train tiny fm-k2 seed 0 (= x: linked, not trained)", "done": False, "twin": "x"},
+        {"what": "eval tiny arfm seed 0 noise 0", "done": False},
+        {"what": "eval tiny arfm seed 0 noise 0.2", "done": False},
+    ]
+    assert provenance.remaining(tmp_path, items[:3], 100) is None  # nothing left
+    text = provenance.remaining(tmp_path, items, 100)
+    assert text == (
+        "to do: 1 trainings of 100 steps and 2 evaluations (no finished run under --out to time "
+        "them by)"
+    )
+    seed = tmp_path / "eval" / "tiny" / "fm" / "seed0"
+    seed.mkdir(parents=True)
+    for i, (per_step, seconds) in enumerate([(0.5, 60.0), (2.0, 600.0), (1.0, 120.0)]):
+        _summary(seed.parent / f"seed{i}" / "train_summary.json", seconds_per_step_median=per_step)
+        (seed.parent / f"seed{i}" / "noise0.json").write_text(json.dumps({"eval/seconds": seconds}))
+    # the medians 1.0 s per step and 120 s: 100 steps + 2 x 120 s = 340 s, the twin free
+    assert provenance.remaining(tmp_path, items, 100) == (
+        "to do: 1 trainings of 100 steps and 2 evaluations: about 6 min one after another at the "
+        "medians of what finished under --out (1 s per training step over 3 runs, 2 min per "
+        "evaluation over 3)"
+    )

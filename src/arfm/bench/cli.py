@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arfm import config as cfg_io
-from arfm.bench import protocols
+from arfm.bench import protocols, provenance
 from arfm.bench.config import BenchConfig
 
 
@@ -57,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
                 + (f"; {linked} trainings to link from finished runs of the same training"
                    if linked else "")
             )  # fmt: skip
+            left = provenance.remaining(Path(cfg.out), items, cfg.scale.steps)
+            if left:
+                print(left)
             return 0
         report = action.report_only
         if action.keep:

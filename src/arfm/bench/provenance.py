@@ -113,3 +113,43 @@ def section(
             named.append(f"not recorded ({machines['']} trainings)")
         text += " Machine: " + "; ".join(named) + "."
     return f"\n## How this was run\n\n    {command_line(cfg)}\n\n{text}\n"
+
+
+def remaining(root: Path, items: Sequence[dict], steps: int) -> str | None:
+    """What a plan (``--dry_run``'s items) has left to compute, and about how long that takes one
+    after another at the medians of the runs finished under ``root`` (their training summaries'
+    seconds per step, their evaluations' seconds: as fast as those ran, side by side or not);
+    None when nothing is left to train or evaluate. A training to be linked costs nothing."""
+    trainings = sum(
+        1 for i in items if not i["done"] and "twin" not in i and i["what"].startswith("train ")
+    )
+    evaluations = sum(1 for i in items if not i["done"] and i["what"].startswith("eval "))
+    if not trainings and not evaluations:
+        return None
+    per_step, per_eval = [], []
+    for path in sorted(root.glob("eval/**/*.json")):
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(record, dict):
+            continue
+        if path.name == "train_summary.json" and "seconds_per_step_median" in record:
+            per_step.append(record["seconds_per_step_median"])
+        elif "eval/seconds" in record:
+            per_eval.append(record["eval/seconds"])
+    text = f"to do: {trainings} trainings of {steps} steps and {evaluations} evaluations"
+    if not per_step or not per_eval:
+        return text + " (no finished run under --out to time them by)"
+    step, evaluation = _median(per_step), _median(per_eval)
+    total = trainings * steps * step + evaluations * evaluation
+    return (
+        f"{text}: about {_hours(total)} one after another at the medians of what finished under "
+        f"--out ({step:.3g} s per training step over {len(per_step)} runs, "
+        f"{_hours(evaluation)} per evaluation over {len(per_eval)})"
+    )
+
+
+def _median(values: Sequence[float]) -> float:
+    ordered = sorted(values)
+    return ordered[len(ordered) // 2]
