@@ -86,33 +86,53 @@ def find_twin(root: Path, config: TrainConfig) -> Path | None:
 
 
 class Finished:
-    """The run folders under ``root / "runs"``, their configurations and records read once, for
-    looking up the twins of many configurations (a plan's)."""
+    """The run folders under ``root / "runs"`` with the bench's record, read once, for looking up
+    the twins of many configurations (a plan's)."""
 
     def __init__(self, root: Path) -> None:
         self.runs = Path(root) / "runs"
-        self._saved: list[tuple[Path, TrainConfig, dict]] | None = None
+        self._found: list[tuple[Path, dict, dict]] | None = None
+        self._configs: dict[Path, TrainConfig | None] = {}
         self._inputs: dict[str, tuple] = {}
 
-    def saved(self) -> list[tuple[Path, TrainConfig, dict]]:
-        """Every run folder with a record, its saved configuration and the record."""
-        if self._saved is None:
-            self._saved = []
+    def found(self) -> list[tuple[Path, dict, dict]]:
+        """Every run folder with a record: (folder, its train_config.json as read, its record)."""
+        from arfm.train.checkpoint import CONFIG_FILE
+
+        if self._found is None:
+            self._found = []
             for folder in _run_folders(self.runs):
-                record, saved = read_record(folder), _saved(folder)
-                if record is not None and saved is not None:
-                    self._saved.append((folder, saved, record))
-        return self._saved
+                record = read_record(folder)
+                if record is None:
+                    continue
+                with contextlib.suppress(OSError, ValueError):
+                    raw = json.loads((folder / CONFIG_FILE).read_text())
+                    if isinstance(raw, dict):
+                        self._found.append((folder, raw, record))
+        return self._found
 
     def twin(self, config: TrainConfig) -> Path | None:
         """The first run that ``config`` would train again (None: none)."""
         mine = Path(config.run.out).resolve()
-        for folder, saved, record in self.saved():
-            if folder.resolve() == mine or not _same_config(saved, config):
+        for folder, raw, record in self.found():
+            if folder.resolve() == mine or not _may_match(raw, config):
+                continue
+            saved = self._config(folder)
+            if saved is None or not _same_config(saved, config):
                 continue
             if _checkpointed_at(folder, config.run.steps) and self._same_inputs(record, config):
                 return folder
         return None
+
+    def _config(self, folder: Path) -> TrainConfig | None:
+        if folder not in self._configs:
+            from arfm.train import checkpoint as ckpt_io
+
+            try:
+                self._configs[folder] = ckpt_io.load_config(folder / ckpt_io.CONFIG_FILE)
+            except (OSError, ValueError, TypeError):
+                self._configs[folder] = None  # not a configuration this version reads
+        return self._configs[folder]
 
     def _same_inputs(self, record: dict, config: TrainConfig) -> bool:
         """The same data, labels and kind of machine as the record's (computed once per
@@ -137,6 +157,20 @@ class Finished:
         )
 
 
+def _may_match(raw: dict, config: TrainConfig) -> bool:
+    """A quick look at a saved configuration as read: the same method, seed and length (the
+    full comparison is :func:`_same_config`)."""
+    try:
+        run, objective = raw["run"], raw["objective"]
+        return (
+            run["steps"] == config.run.steps
+            and run["seed"] == config.run.seed
+            and objective["method"] == config.objective.method
+        )
+    except (KeyError, TypeError):
+        return False
+
+
 def _run_folders(runs: Path):
     """Every folder under ``runs`` that holds a run (its configuration and checkpoints), in a
     stable order, without descending into checkpoints."""
@@ -146,15 +180,6 @@ def _run_folders(runs: Path):
         dirs[:] = sorted(d for d in dirs if d != CHECKPOINTS and not d.startswith("."))
         if CONFIG_FILE in files and os.path.isdir(os.path.join(here, CHECKPOINTS)):
             yield Path(here)
-
-
-def _saved(folder: Path) -> TrainConfig | None:
-    from arfm.train import checkpoint as ckpt_io
-
-    try:
-        return ckpt_io.load_config(folder / ckpt_io.CONFIG_FILE)
-    except (OSError, ValueError, TypeError):
-        return None  # not a configuration this version reads: not a twin
 
 
 def _same_config(saved: TrainConfig, config: TrainConfig) -> bool:
