@@ -66,6 +66,18 @@ def test_a_regions_relative_links_point_at_the_same_files_from_the_page(tmp_path
     assert tool.fill(built, tmp_path, "docs/results.md") == built
 
 
+def test_the_contents_list_the_sections_after_it_by_their_anchors():
+    tool = _tool()
+    page = (
+        "# Results\n\n<!-- contents -->\n- stale\n<!-- end contents -->\n\n## One: `a`\n\n"
+        "### Not listed\n\n```\n## Not a heading\n```\n\n## Two's\n"
+    )
+    built = tool.contents(page)
+    assert built == page.replace("- stale\n", "- [One: `a`](#one-a)\n- [Two's](#twos)\n")
+    assert tool.contents(built) == built
+    assert tool.contents("no region\n## A\n") == "no region\n## A\n"
+
+
 def test_a_region_naming_a_missing_section_or_file_is_an_error(tmp_path):
     tool = _tool()
     (tmp_path / "results" / "x").mkdir(parents=True)

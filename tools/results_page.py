@@ -19,7 +19,8 @@ Three steps, each from files alone (no training, no simulation):
        <!-- end table -->
 
    (without ``§ heading`` the whole file). The prose around the regions is written by hand; the
-   numbers in the regions are the rebuilt files'.
+   numbers in the regions are the rebuilt files'. A page's ``<!-- contents -->`` region becomes
+   the list of its sections (its ``##`` headings after the region, linked by their anchors).
 
 ``--check`` rebuilds into a temporary copy and compares: tests/test_results_page.py runs it, so
 a committed table that is not what the code makes of the committed raw results fails CI.
@@ -234,6 +235,37 @@ def rebase_links(text: str, source: str, page: str) -> str:
     return LINK.sub(target, text)
 
 
+CONTENTS = re.compile(r"^<!-- contents -->\n.*?^<!-- end contents -->$", re.M | re.S)
+
+
+def contents(page: str) -> str:
+    """The page with its contents region listing the ``##`` sections that follow it."""
+    links = _doc_links()
+    m = CONTENTS.search(page)
+    if m is None:
+        return page
+    after = page[m.end() :]
+    entries = []
+    for _, line in links.prose_lines(after):
+        h = links.HEADING.match(line)
+        if h and len(h.group(1)) == 2:
+            entries.append(f"- [{h.group(2)}](#{links.slug(h.group(2))})")
+    body = "<!-- contents -->\n" + "\n".join(entries) + "\n<!-- end contents -->"
+    return page[: m.start()] + body + after
+
+
+def _doc_links():
+    """tools/doc_links.py (the anchors GitHub gives headings), loaded from beside this file."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "doc_links", Path(__file__).with_name("doc_links.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def fill(page: str, root: Path, name: str | Path = "README.md") -> str:
     """The page (its text; ``name``: its path in the repository, for its links) with every
     generated region replaced by the section it names (files under ``root``)."""
@@ -247,7 +279,7 @@ def fill(page: str, root: Path, name: str | Path = "README.md") -> str:
         head = m.group(0).split("\n", 1)[0]
         return f"{head}\n{text}\n<!-- end table -->"
 
-    return REGION.sub(body, page)
+    return contents(REGION.sub(body, page))
 
 
 def _diff(old: str, new: str, name: str) -> str:
