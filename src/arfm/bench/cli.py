@@ -24,7 +24,7 @@ class BenchAction:
     """What `arfm bench` does with its configuration (default: run what is missing)."""
 
     dry_run: bool = False
-    """List what would run and what is done."""
+    """List what would run and what is done ([link]: a training another run under --out holds already, linked instead of trained), and about how long what is left takes at the medians of the runs finished there."""
     report_only: bool = False
     """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); sampling with --arms: the tables of those arms alone."""
     keep: str = ""
