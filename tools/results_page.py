@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import functools
 import json
 import os
 import re
@@ -254,6 +255,7 @@ def contents(page: str) -> str:
     return page[: m.start()] + body + after
 
 
+@functools.cache
 def _doc_links():
     """tools/doc_links.py (the anchors GitHub gives headings), loaded from beside this file."""
     import importlib.util

@@ -97,7 +97,7 @@ def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_b
     for run in (first, second):
         (run / "record.away").rename(run / RECORD)
 
-    # The linked run lengthens as its own, leaving its twin as it was.
+    # Lengthening the linked run trains into it alone: its twin stays byte for byte.
     before = {p: (first / p).read_bytes() for p in _files(first)}
     longer = dataclasses.replace(dc, steps=dc.steps + 3)
     assert stages.stage_train(longer, data, "fm", second)
@@ -105,7 +105,7 @@ def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_b
     assert not (second / TWIN_FILE).exists()  # partly trained here: no longer another's run
     assert {p: (first / p).read_bytes() for p in _files(first)} == before
     assert checkpoint_step(resolve_checkpoint(first)) == dc.steps
-    # A twin lengthened since is linked as it was at the step asked for.
+    # A twin with checkpoints beyond the step asked for gives those up to that step.
     third = out / "runs" / "third"
     dead = out / "runs" / ".third.linking-999999999"  # a linking whose process died
     dead.mkdir()

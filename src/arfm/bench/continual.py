@@ -256,7 +256,7 @@ def plan(spec: Spec) -> list[dict]:
                     trained = stages.trained(run, spec.base(stage.suites[0], seed).steps)
                     done = trained or all(p.is_file() for p in evals)
                     item = {"what": f"train {seq} {method} seed {seed} stage {i + 1}", "done": done}
-                    if not done and twins.linkable(run):
+                    if not done:
                         before = "" if i == 0 else str(run_dir(spec.root, seq, method, seed, i - 1))
                         cfg = stage_config(spec, stage, seed, before)
                         config = stages.train_config(cfg, stage_data(spec.root, stage), method, run)

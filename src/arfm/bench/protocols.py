@@ -194,7 +194,7 @@ def plan_units(cfg: BenchConfig) -> list[dict]:
                     "what": f"train {suite} {name} seed {seed}",
                     "done": evaluated or stages.trained(run, cfg.scale.steps),
                 }
-                if not item["done"] and twins.linkable(run):
+                if not item["done"]:
                     dc = pipeline_config(cfg, suite, seed)
                     dc = unit.configure(dc) if unit is not None else dc
                     data = layout.data_dir(root, suite)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import statistics
 from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -141,15 +142,10 @@ def remaining(root: Path, items: Sequence[dict], steps: int) -> str | None:
     text = f"to do: {trainings} trainings of {steps} steps and {evaluations} evaluations"
     if not per_step or not per_eval:
         return text + " (no finished run under --out to time them by)"
-    step, evaluation = _median(per_step), _median(per_eval)
+    step, evaluation = statistics.median_high(per_step), statistics.median_high(per_eval)
     total = trainings * steps * step + evaluations * evaluation
     return (
         f"{text}: about {_hours(total)} one after another at the medians of what finished under "
         f"--out ({step:.3g} s per training step over {len(per_step)} runs, "
         f"{_hours(evaluation)} per evaluation over {len(per_eval)})"
     )
-
-
-def _median(values: Sequence[float]) -> float:
-    ordered = sorted(values)
-    return ordered[len(ordered) // 2]

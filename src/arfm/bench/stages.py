@@ -411,7 +411,7 @@ def stage_train(cfg: PipelineConfig, data: Path, method: str, out: Path) -> bool
             return False
         resume = True
     except FileNotFoundError:
-        twin = twins.find_twin(Path(cfg.out), config) if twins.linkable(out) else None
+        twin = twins.find_twin(Path(cfg.out), config)
         if twin is not None:
             say(f"train {method}: {twin} is this training (the same configuration): linked")
             twins.link_twin(twin, out, config, Path(cfg.out))

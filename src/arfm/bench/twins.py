@@ -81,7 +81,8 @@ def linkable(out: Path) -> bool:
 
 def find_twin(root: Path, config: TrainConfig) -> Path | None:
     """A run under ``root / "runs"`` that trained exactly as ``config`` says (see the module
-    docstring), other than ``config.run.out``; None where there is none."""
+    docstring), other than ``config.run.out``; None where there is none, or where
+    ``config.run.out`` is not :func:`linkable`."""
     return Finished(root).twin(config)
 
 
@@ -112,13 +113,22 @@ class Finished:
         return self._found
 
     def twin(self, config: TrainConfig) -> Path | None:
-        """The first run that ``config`` would train again (None: none)."""
+        """The first run that ``config`` would train again (None: none, or ``config``'s own
+        folder is not :func:`linkable`: it is trained as it is)."""
+        from arfm.train.build import resolve_paths
+
+        if not linkable(Path(config.run.out)):
+            return None
+        try:
+            resolved = resolve_paths(config)  # as a run saves it: its paths absolute
+        except FileNotFoundError:
+            return None
         mine = Path(config.run.out).resolve()
         for folder, raw, record in self.found():
             if folder.resolve() == mine or not _may_match(raw, config):
                 continue
             saved = self._config(folder)
-            if saved is None or not _same_config(saved, config):
+            if saved is None or not _same_config(saved, resolved):
                 continue
             if _checkpointed_at(folder, config.run.steps) and self._same_inputs(record, config):
                 return folder
@@ -183,16 +193,11 @@ def _run_folders(runs: Path):
 
 
 def _same_config(saved: TrainConfig, config: TrainConfig) -> bool:
-    """``config`` trains as ``saved`` did, to the same step; the dataset is compared by its
-    content (the record), not its folder."""
-    from arfm.train.build import resolve_paths
+    """``config`` (its paths resolved as a run saves them) trains as ``saved`` did, to the same
+    step; the dataset is compared by its content (the record), not its folder."""
     from arfm.train.resume import as_saved
 
     if saved.run.steps != config.run.steps:
-        return False
-    try:
-        config = resolve_paths(config)  # as a run saves it: its paths absolute
-    except FileNotFoundError:
         return False
     data = dataclasses.replace(config.data, dataset=saved.data.dataset)
     return as_saved(dataclasses.replace(config, data=data), saved, {}) == saved
