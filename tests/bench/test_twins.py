@@ -119,7 +119,9 @@ def test_a_training_that_the_out_holds_is_linked_and_the_link_resumes_apart(ci_b
 
 
 @pytest.mark.sim
-def test_the_plan_lists_the_trainings_it_will_link(ci_bench_out, capsys):
+def test_the_plan_lists_the_trainings_it_will_link_and_the_evaluations_it_will_copy(
+    ci_bench_out, capsys
+):
     from arfm.cli import main
 
     out = ci_bench_out("plan")
@@ -129,6 +131,8 @@ def test_the_plan_lists_the_trainings_it_will_link(ci_bench_out, capsys):
     )
     first = out / "runs" / "probe" / "fm" / "seed0"  # fm-k2's training under another name
     assert stages.stage_train(dc, out / "data" / "tiny", "fm", first)
+    probe = out / "eval" / "probe" / "noise0.1.json"  # and its evaluation at one sigma
+    stages.evaluate_run(dc, first, {0.1: probe})
     dry = ["bench", "--protocol", "fewshot", "--preset", "ci", "--seeds", "0", "--methods",
            "fm,arfm", "--out", str(out), "--dry_run", "true"]  # fmt: skip
     assert main(dry) == 0
@@ -137,6 +141,14 @@ def test_the_plan_lists_the_trainings_it_will_link(ci_bench_out, capsys):
     assert "  [todo] train tiny fm-k1 seed 0\n" in printed
     assert "  [todo] train tiny arfm-k2 seed 0\n" in printed
     assert "; 1 trainings to link from finished runs of the same training" in printed
+    assert f"  [copy] eval tiny fm-k2 seed 0 noise 0.1 (= {probe}: copied, not played)\n" in printed
+    assert "  [todo] eval tiny fm-k2 seed 0 noise 0.15\n" in printed
+    assert "  [todo] eval tiny fm-k1 seed 0 noise 0.1\n" in printed
+    assert "  [todo] eval tiny arfm-k2 seed 0 noise 0.1\n" in printed
+    assert "; 1 evaluations to copy from evaluations of the same checkpoint" in printed
+    # the estimate counts what is left to compute: 3 trainings (of 4: one linked) and
+    # 11 evaluations (of 12: one copied)
+    assert "to do: 3 trainings of 6 steps and 11 evaluations" in printed
     started = out / "runs" / "tiny" / "fm-k2" / "seed0"
     started.mkdir(parents=True)
     (started / "train_log.jsonl").write_text("")  # a start cut short: trained as it is

@@ -24,7 +24,7 @@ class BenchAction:
     """What `arfm bench` does with its configuration (default: run what is missing)."""
 
     dry_run: bool = False
-    """List what would run and what is done ([link]: a training another run under --out holds already, linked instead of trained), and about how long what is left takes at the medians of the runs finished there."""
+    """List what would run and what is done ([link]: a training another run under --out holds already, linked instead of trained; [copy]: an evaluation of that checkpoint with these settings it holds already, copied instead of played), and about how long what is left takes at the medians of the runs finished there."""
     report_only: bool = False
     """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); sampling with --arms: the tables of those arms alone."""
     keep: str = ""
@@ -49,13 +49,21 @@ def run(args: argparse.Namespace) -> int:
             protocols.check_bench(cfg)
             items = protocols.plan(cfg)
             for item in items:
-                state = "done" if item["done"] else "link" if "twin" in item else "todo"
+                state = (
+                    "done" if item["done"]
+                    else "link" if "twin" in item
+                    else "copy" if "copy" in item
+                    else "todo"
+                )  # fmt: skip
                 print(f"  [{state}] {item['what']}")
             linked = sum(not i["done"] and "twin" in i for i in items)
+            copies = sum(not i["done"] and "copy" in i for i in items)
             print(
                 f"{sum(i['done'] for i in items)} of {len(items)} done"
                 + (f"; {linked} trainings to link from finished runs of the same training"
                    if linked else "")
+                + (f"; {copies} evaluations to copy from evaluations of the same checkpoint"
+                   if copies else "")
             )  # fmt: skip
             left = provenance.remaining(Path(cfg.out), items, cfg.scale.steps)
             if left:

@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from arfm.bench import layout, protocols, stages, twins
+from arfm.bench import layout, protocols, scored, stages, twins
 from arfm.bench.protocol import Protocol, Report
 from arfm.bench.report import (
     Cell,
@@ -234,7 +234,7 @@ def plan(spec: Spec) -> list[dict]:
     from arfm.data.labels import LABELS_FILE
 
     items = []
-    finished = twins.Finished(spec.root)
+    finished, scores = twins.Finished(spec.root), scored.Scores(spec.root)
     for suite in demands(spec.sequences):
         items += protocols.data_items(spec.root, suite)
     merged = {}
@@ -262,13 +262,13 @@ def plan(spec: Spec) -> list[dict]:
                         config = stages.train_config(cfg, stage_data(spec.root, stage), method, run)
                         protocols.twin_item(item, finished, config)
                     items.append(item)
+                    played = run if trained else item.get("twin")
                     for s, p in zip(seen(stages_, i), evals, strict=True):
-                        items.append(
-                            {
-                                "what": f"eval {seq} {method} seed {seed} stage {i + 1} {s}",
-                                "done": p.is_file(),
-                            }
-                        )
+                        what = f"eval {seq} {method} seed {seed} stage {i + 1} {s}"
+                        evaluation = {"what": what, "done": p.is_file()}
+                        cfg = eval_config(spec, s, seed)
+                        protocols.copy_items([evaluation], scores, played, cfg, cfg.noise)
+                        items.append(evaluation)
     return items
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm import config as cfg_io
-from arfm.bench import layout, provenance, stages, twins
+from arfm.bench import layout, provenance, scored, stages, twins
 from arfm.bench.parallel import Task, job_count, run_tasks
 from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool, read_seeds
 from arfm.data.episodes import COLLECTION_FILE
@@ -179,7 +179,7 @@ def prepare_suite(cfg: BenchConfig, suite: str) -> Path:
 def plan_units(cfg: BenchConfig) -> list[dict]:
     """Each suite's data, then every (unit, seed): its training and its evaluations."""
     root = Path(cfg.out)
-    finished = twins.Finished(root)
+    finished, scores = twins.Finished(root), scored.Scores(root)
     items = []
     for suite in cfg.suites:
         # finished suites need no data (results/ copies)
@@ -187,27 +187,23 @@ def plan_units(cfg: BenchConfig) -> list[dict]:
         for name, method, unit in cfg.units:
             for seed in cfg.seeds:
                 run = layout.run_dir(root, suite, name, seed)
-                evaluated = all(
-                    layout.eval_path(root, suite, name, seed, s).is_file() for s in cfg.noise
-                )
-                item = {
-                    "what": f"train {suite} {name} seed {seed}",
-                    "done": evaluated or stages.trained(run, cfg.scale.steps),
-                }
-                if not item["done"]:
+                paths = {s: layout.eval_path(root, suite, name, seed, s) for s in cfg.noise}
+                evaluated = all(p.is_file() for p in paths.values())
+                trained = stages.trained(run, cfg.scale.steps)
+                item = {"what": f"train {suite} {name} seed {seed}", "done": evaluated or trained}
+                evals = [
+                    {"what": f"eval {suite} {name} seed {seed} noise {s:g}", "done": p.is_file()}
+                    for s, p in paths.items()
+                ]
+                if not evaluated:
                     dc = pipeline_config(cfg, suite, seed)
                     dc = unit.configure(dc) if unit is not None else dc
-                    data = layout.data_dir(root, suite)
-                    twin_item(item, finished, stages.train_config(dc, data, method, run))
-                items.append(item)
-                for sigma in cfg.noise:
-                    path = layout.eval_path(root, suite, name, seed, sigma)
-                    items.append(
-                        {
-                            "what": f"eval {suite} {name} seed {seed} noise {sigma:g}",
-                            "done": path.is_file(),
-                        }
-                    )
+                    if not trained:
+                        data = layout.data_dir(root, suite)
+                        twin_item(item, finished, stages.train_config(dc, data, method, run))
+                    played = run if trained else item.get("twin")
+                    copy_items(evals, scores, played, dc, cfg.noise)
+                items += [item, *evals]
     return items
 
 
@@ -218,6 +214,25 @@ def twin_item(item: dict, finished: twins.Finished, config) -> None:
     if twin is not None:
         item["twin"] = str(twin)
         item["what"] += f" (= {twin}: linked, not trained)"
+
+
+def copy_items(
+    items: list[dict], scores: scored.Scores, run: str | Path | None,
+    cfg: stages.PipelineConfig, noise: Sequence[float],
+) -> None:  # fmt: skip
+    """Mark a plan's evaluation ``items`` (one per sigma of ``noise``, of the run whose last
+    checkpoint will be ``run``'s: None where it is not trained yet) that an evaluation under the
+    --out holds already: they will be copied, not played (``item["copy"]``, its file)."""
+    if run is None or all(i["done"] for i in items):
+        return
+    digest = scored.checkpoint_digest(run)
+    config = stages.runner_config(cfg)
+    for item, sigma in zip(items, noise, strict=True):
+        if not item["done"]:
+            found = scores.find(digest, cfg.seed, dataclasses.replace(config, noise_std=sigma))
+            if found is not None:
+                item["copy"] = str(found)
+                item["what"] += f" (= {found}: copied, not played)"
 
 
 def suite_evaluated(cfg: BenchConfig, suite: str) -> bool:

@@ -13,6 +13,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from arfm.bench.scored import copied_from
 from arfm.machine import machine_text
 
 if TYPE_CHECKING:
@@ -98,9 +99,16 @@ def section(
             )
         lines.append(text)
     evals = [json.loads(p.read_text()) for p in evaluations]
-    timed = [e["eval/seconds"] for e in evals if "eval/seconds" in e]
-    if timed:
-        lines.append(f"{len(timed)} evaluations, {_hours(sum(timed))}")
+    timed = [e["eval/seconds"] for e in evals if "eval/seconds" in e and not copied_from(e)]
+    copies = sum(1 for e in evals if copied_from(e))
+    if timed or copies:
+        text = f"{len(timed)} evaluations, {_hours(sum(timed))}"
+        if copies:
+            text += (
+                f", and {copies} copied from an evaluation of the same checkpoint with the same "
+                "settings under the same --out (`evaluated_in` in their JSONs)"
+            )
+        lines.append(text)
     text = lines[0] + "."
     if len(lines) > 1:
         text += (
@@ -120,11 +128,14 @@ def remaining(root: Path, items: Sequence[dict], steps: int) -> str | None:
     """What a plan (``--dry_run``'s items) has left to compute, and about how long that takes one
     after another at the medians of the runs finished under ``root`` (their training summaries'
     seconds per step, their evaluations' seconds: as fast as those ran, side by side or not);
-    None when nothing is left to train or evaluate. A training to be linked costs nothing."""
+    None when nothing is left to train or evaluate. A training to be linked and an evaluation
+    to be copied cost nothing."""
     trainings = sum(
         1 for i in items if not i["done"] and "twin" not in i and i["what"].startswith("train ")
     )
-    evaluations = sum(1 for i in items if not i["done"] and i["what"].startswith("eval "))
+    evaluations = sum(
+        1 for i in items if not i["done"] and "copy" not in i and i["what"].startswith("eval ")
+    )
     if not trainings and not evaluations:
         return None
     per_step, per_eval = [], []
@@ -137,7 +148,7 @@ def remaining(root: Path, items: Sequence[dict], steps: int) -> str | None:
             continue
         if path.name == "train_summary.json" and "seconds_per_step_median" in record:
             per_step.append(record["seconds_per_step_median"])
-        elif "eval/seconds" in record:
+        elif "eval/seconds" in record and not copied_from(record):
             per_eval.append(record["eval/seconds"])
     text = f"to do: {trainings} trainings of {steps} steps and {evaluations} evaluations"
     if not per_step or not per_eval:

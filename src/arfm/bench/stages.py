@@ -429,8 +429,11 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     """Evaluate one training run at every sigma of ``paths`` whose result file is missing.
 
     The initial states are the runner's for seed 0 whatever the training seed, so every method
-    and seed meets the same states (and the same action-noise streams).
+    and seed meets the same states (and the same action-noise streams). An evaluation of the
+    same checkpoint with the same settings under the bench's --out is copied, not played again
+    (arfm.bench.scored); every evaluation played here records what it scored.
     """
+    from arfm.bench import scored
     from arfm.eval.learned import load_adapter
     from arfm.eval.runner import Runner
 
@@ -439,13 +442,29 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     for sigma, result in found.items():
         check_evaluation(paths[sigma], result, config)
     todo = [s for s in paths if s not in found]
+    if not todo:
+        return {f"{s:g}": found[s] for s in paths}
+    digest = scored.checkpoint_digest(run)
+    scores = scored.Scores(cfg.out)
+    for sigma in list(todo):
+        source = scores.find(digest, cfg.seed, dataclasses.replace(config, noise_std=sigma))
+        if source is not None:
+            say(
+                f"eval {run} at noise {sigma:g}: {source} is this evaluation (the same checkpoint and settings): copied"
+            )
+            scores.copy(source, paths[sigma])
+            found[sigma] = read_result(paths[sigma])
+            todo.remove(sigma)
     if todo:
         adapter, _ = load_adapter(run, seed=cfg.seed)
         with Runner(config) as runner:
             for sigma in todo:
                 say(f"eval {run} at noise {sigma:g}")
+                result = runner.run(adapter, noise_std=sigma)
+                if (what := scored.record(digest, cfg.seed)) is not None:
+                    result[scored.SCORED] = what
                 paths[sigma].parent.mkdir(parents=True, exist_ok=True)
-                atomic_write_json(paths[sigma], runner.run(adapter, noise_std=sigma))
+                atomic_write_json(paths[sigma], result)
                 found[sigma] = read_result(paths[sigma])
     return {f"{s:g}": found[s] for s in paths}
 

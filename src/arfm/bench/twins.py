@@ -18,8 +18,8 @@ it is there; a resumed run adds new ones), ``last`` pointing at the step, the lo
 the other top-level files copied (a resumed run rewrites them), this run's own configuration,
 and :data:`TWIN_FILE` naming the run that trained it (relative to the --out), which the run's
 training summary and the report repeat. Training into the folder later (a resume, a longer
-run) removes that file: the run is then partly its own. Evaluations are not shared: each
-protocol evaluates its own folder.
+run) removes that file: the run is then partly its own. Its evaluations are those of the
+twin's checkpoint: :mod:`arfm.bench.scored` copies the twin's where the settings are the same.
 """
 
 from __future__ import annotations
@@ -247,7 +247,7 @@ def link_twin(twin: Path, out: Path, config: TrainConfig, root: Path) -> None:
         ckpt_io.save_config(tmp / ckpt_io.CONFIG_FILE, resolve_paths(config))
         if (tmp / "train_log.jsonl").is_file():
             cut_log(tmp / "train_log.jsonl", steps)
-        origin = twin_of(twin) or _relative(twin, root)
+        origin = twin_of(twin) or relative(twin, root)
         atomic_write_json(tmp / TWIN_FILE, {"run": origin})
         os.replace(tmp, out)  # onto nothing or an empty folder
     finally:
@@ -261,9 +261,10 @@ def twin_of(run: Path) -> str | None:
     return None
 
 
-def _relative(path: Path, root: Path) -> str:
+def relative(path: Path, root: Path) -> str:
+    """``path`` relative to the bench's --out ``root`` (as it is where it lies elsewhere)."""
     with contextlib.suppress(ValueError):
-        return str(path.resolve().relative_to(Path(root).resolve()))
+        return Path(path).resolve().relative_to(Path(root).resolve()).as_posix()
     return str(path)
 
 
