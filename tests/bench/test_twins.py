@@ -157,4 +157,7 @@ def test_the_plan_lists_the_trainings_it_will_link_and_the_evaluations_it_will_c
     shutil.rmtree(started)
     assert not stages.stage_train(dc, out / "data" / "tiny", "fm", started)
     main(dry)
-    assert "  [done] train tiny fm-k2 seed 0\n" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "  [done] train tiny fm-k2 seed 0\n" in printed
+    # linked now: its evaluation is still the probe's
+    assert f"  [copy] eval tiny fm-k2 seed 0 noise 0.1 (= {probe}: copied, not played)\n" in printed

@@ -225,7 +225,7 @@ def copy_items(
     --out holds already: they will be copied, not played (``item["copy"]``, its file)."""
     if run is None or all(i["done"] for i in items):
         return
-    digest = scored.checkpoint_digest(run)
+    digest = scores.digest(run)
     config = stages.runner_config(cfg)
     for item, sigma in zip(items, noise, strict=True):
         if not item["done"]:

@@ -447,12 +447,12 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     digest = scored.checkpoint_digest(run)
     scores = scored.Scores(cfg.out)
     for sigma in list(todo):
-        source = scores.find(digest, cfg.seed, dataclasses.replace(config, noise_std=sigma))
-        if source is not None:
+        at = dataclasses.replace(config, noise_std=sigma)
+        if (source := scores.copy(paths[sigma], digest, cfg.seed, at)) is not None:
             say(
-                f"eval {run} at noise {sigma:g}: {source} is this evaluation (the same checkpoint and settings): copied"
+                f"eval {run} at noise {sigma:g}: {source} is this evaluation (the same "
+                "checkpoint and settings): copied"
             )
-            scores.copy(source, paths[sigma])
             found[sigma] = read_result(paths[sigma])
             todo.remove(sigma)
     if todo:
