@@ -63,6 +63,10 @@ def test_a_small_ablation_runs_and_reports(tmp_path, ci_bench_out):
     assert "## Differences (tiny)" in text
     for arm in ("rwr", "arfm-lam5", "arfm-auto0.8", "arfm-M1", "arfm-M20"):
         assert f"| σ ∈ {{0, 0.2}} | {arm} − fm |" in text
+    # and every other arfm arm against the preset's (λ = 1, M = 20), which against rwr
+    for arm in ("arfm-lam0.0005", "arfm-lam5", "arfm-auto0.8", "arfm-M1"):
+        assert f"| σ ∈ {{0, 0.2}} | {arm} − arfm-M20 |" in text
+    assert "| σ ∈ {0, 0.2} | arfm-M20 − rwr |" in text
     assert (tmp_path / "a" / "ablation_lambda.png").stat().st_size > 0
     assert (tmp_path / "a" / "ablation_iters.png").stat().st_size > 0
     assert all(item["done"] for item in plan(cfg))
@@ -112,11 +116,17 @@ def test_arms_of_one_configuration_share_one_run():
     items = [i["what"] for i in plan(cfg)]
     assert "train goal arfm-lam10 seed 0" in items
     assert not any("arfm-M20" in what for what in items)
-    # with another λ (--lam 5) the two are different runs again
+    # the arm that trains arfm as the preset does, the other arms' reference
+    assert ablation.preset_arm(cfg, list(grid.values())) == "arfm-lam10"
+    # with another λ (--lam 5) the two are different runs again, and M = 20 is the preset's
     other = BenchConfig(protocol="ablation", preset="state-go4k", seeds=(0,), out="x", lam=5.0)
     assert not any(a.same_as for a in ablation.shared_arms(other))
+    assert ablation.preset_arm(other, ablation.shared_arms(other)) == "arfm-M20"
     lgo = BenchConfig(protocol="ablation", preset="state-lgo", seeds=(0,), out="x")
     assert not any(a.same_as for a in ablation.shared_arms(lgo))  # no two alike there
+    assert ablation.preset_arm(lgo, ablation.shared_arms(lgo)) == "arfm-M20"
+    no_m20 = [a for a in ablation.shared_arms(lgo) if a.name != "arfm-M20"]
+    assert ablation.preset_arm(lgo, no_m20) is None
     # the table gives the shared run in both rows, named as such
     hits = {"eval/tasks": {"t": {"successes": [1, 1, 0, 0]}}}
     results = {"arfm-lam10": {"0": {0: hits}, "0.2": {0: hits}}}

@@ -100,19 +100,32 @@ def shared_arms(cfg: BenchConfig) -> list[Arm]:
     """The preset's arms (:func:`arms`), each that trains with the same TrainConfig as an earlier
     one marked as that one's run (``same_as``): one training, not two, of one configuration."""
     import dataclasses
-    import json
-
-    from arfm import config as cfg_io
 
     base = protocols.pipeline_config(cfg, cfg.suites[0], cfg.seeds[0])
     owners: dict[str, str] = {}
     out = []
     for arm in arms(cfg.scale):
-        train = stages.train_config(arm.configure(base), Path("data"), arm.method, Path("run"))
-        key = json.dumps(cfg_io.to_dict(train), sort_keys=True, default=str)
-        owner = owners.setdefault(key, arm.name)
+        owner = owners.setdefault(_training_key(base, arm), arm.name)
         out.append(arm if owner == arm.name else dataclasses.replace(arm, same_as=owner))
     return out
+
+
+def preset_arm(cfg: BenchConfig, grid: list[Arm]) -> str | None:
+    """The run of the arm that trains arfm as the preset does (its λ, its M), against which the
+    differences table sets the other arfm arms; None where no arm does."""
+    base = protocols.pipeline_config(cfg, cfg.suites[0], cfg.seeds[0])
+    wanted = _training_key(base, Arm("arfm", "arfm"))
+    return next((a.run for a in grid if a.grid and _training_key(base, a) == wanted), None)
+
+
+def _training_key(base: stages.PipelineConfig, arm: Arm) -> str:
+    """The TrainConfig an arm trains with, as comparable text (its folders left out)."""
+    import json
+
+    from arfm import config as cfg_io
+
+    train = stages.train_config(arm.configure(base), Path("data"), arm.method, Path("run"))
+    return json.dumps(cfg_io.to_dict(train), sort_keys=True, default=str)
 
 
 def paired_difference(results: dict, arm: str, ref: str = "fm") -> tuple[float, list] | None:
@@ -277,6 +290,11 @@ class Ablation(FirstSuiteProtocol):
         ]
         ran = [a.run for a in grid if not a.same_as and any(results[suite].get(a.run, {}).values())]
         pairs = [(a, "fm") for a in ran if a != "fm"] if "fm" in ran else []  # every arm vs fm
+        # and every other arfm arm vs the preset's arfm, which vs rwr (adaptive against fixed)
+        preset = preset_arm(cfg, grid)
+        if preset in ran:
+            others = [a for a in ran if a not in ("fm", "rwr", preset)]
+            pairs += [(a, preset) for a in others] + [(preset, "rwr")] * ("rwr" in ran)
         lines.append(
             difference_table(
                 results, [suite], pairs, pooled_noise(NOISE), heading=f"Differences ({suite})"
