@@ -33,7 +33,8 @@ if TYPE_CHECKING:
     from arfm.eval.config import RunnerConfig
 
 SCORED = "scored"
-"""In an evaluation JSON the bench wrote: ``{"checkpoint": checkpoint_digest, "policy_seed": s}``."""
+"""In an evaluation the bench played: :func:`record`'s ``checkpoint`` (:func:`checkpoint_digest`),
+``policy_seed`` and ``software`` (:func:`software`)."""
 COPIED_FROM = "evaluated_in"
 """In an evaluation copied from another: that one's file, relative to the --out."""
 NOT_SETTINGS = ("workers",)
@@ -85,7 +86,7 @@ def record(digest: str | None, policy_seed: int) -> dict | None:
     digest)."""
     if digest is None:
         return None
-    return {"checkpoint": digest, "policy_seed": policy_seed, "software": software()}
+    return {"checkpoint": digest, "policy_seed": policy_seed, "software": dict(software())}
 
 
 def settings_key(config: dict | RunnerConfig) -> str:
