@@ -99,8 +99,9 @@ def section(
             )
         lines.append(text)
     evals = [json.loads(p.read_text()) for p in evaluations]
-    timed = [e["eval/seconds"] for e in evals if "eval/seconds" in e and not copied_from(e)]
-    copies = sum(1 for e in evals if copied_from(e))
+    played = [e for e in evals if not copied_from(e)]
+    timed = [e["eval/seconds"] for e in played if "eval/seconds" in e]
+    copies = len(evals) - len(played)
     if timed or copies:
         text = f"{len(timed)} evaluations, {_hours(sum(timed))}"
         if copies:

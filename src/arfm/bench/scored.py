@@ -27,7 +27,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from arfm.bench.twins import relative
+from arfm.bench.twins import hash_file, relative
 
 if TYPE_CHECKING:
     from arfm.eval.config import RunnerConfig
@@ -75,9 +75,7 @@ def checkpoint_digest(run: str | Path) -> str | None:
         name = path.relative_to(folder).as_posix().encode()
         digest.update(len(name).to_bytes(8, "little") + name)
         digest.update(path.stat().st_size.to_bytes(8, "little"))
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
+        hash_file(digest, path)
     return "sha256:" + digest.hexdigest()
 
 
@@ -142,8 +140,8 @@ class Scores:
     def find(self, digest: str | None, policy_seed: int, config: RunnerConfig) -> Path | None:
         """An evaluation played of the checkpoint ``digest`` with the policy seed, the software
         here and the runner settings ``config`` (its noise level included); None: none."""
-        wanted = record(digest, policy_seed)
-        return None if wanted is None else self.index().get(key(wanted, config))
+        wanted = _wanted(digest, policy_seed, config)
+        return None if wanted is None else self.index().get(wanted)
 
     def copy(
         self, path: Path, digest: str | None, policy_seed: int, config: RunnerConfig
@@ -153,11 +151,11 @@ class Scores:
         none, or where it is no longer what the index read (moved away, rewritten since)."""
         from arfm.io import atomic_write_json
 
-        source = self.find(digest, policy_seed, config)
+        wanted = _wanted(digest, policy_seed, config)
+        source = None if wanted is None else self.index().get(wanted)
         if source is None:
             return None
         result = _read(source)
-        wanted = key(record(digest, policy_seed), config)
         if result is None or _key(result) != wanted:
             return None
         result[COPIED_FROM] = relative(source, self.root)
@@ -170,6 +168,13 @@ def copied_from(result: dict) -> str | None:
     """The evaluation that ``result`` (an evaluation JSON's content) copies; None: played."""
     origin = result.get(COPIED_FROM)
     return str(origin) if origin else None
+
+
+def _wanted(digest: str | None, policy_seed: int, config: RunnerConfig) -> tuple[str, str] | None:
+    """The :func:`key` an evaluation played here of the checkpoint ``digest`` would have (None:
+    no digest)."""
+    wanted = record(digest, policy_seed)
+    return None if wanted is None else key(wanted, config)
 
 
 def _key(result: dict) -> tuple[str, str] | None:

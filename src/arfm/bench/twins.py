@@ -51,10 +51,15 @@ def labels_digest(dataset: str | Path) -> str | None:
     if not path.is_file():
         return None
     digest = hashlib.sha256()
+    hash_file(digest, path)
+    return "sha256:" + digest.hexdigest()
+
+
+def hash_file(digest, path: Path) -> None:
+    """Feed the bytes of the file ``path`` to the hashlib object ``digest``, a block at a time."""
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
-    return "sha256:" + digest.hexdigest()
 
 
 def write_record(run: Path, dataset_fingerprint: str, labels: str | None) -> None:
