@@ -82,6 +82,25 @@ def test_a_failure_lets_running_stages_finish_starts_nothing_new_and_is_raised(t
     assert not late.exists()  # waited for the failed one: never started
 
 
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_on_done_follows_each_task_that_finished_and_not_a_failed_one(tmp_path, jobs):
+    c = str(tmp_path / "c")
+    seen: list[tuple[str, bool]] = []
+    tasks = [
+        Task("w", _write, (c, "x")),
+        Task("bad", _fail, ("no such dataset",), after=("w",)),
+        Task("never", _write, (str(tmp_path / "never"), "x"), after=("bad",)),
+    ]
+    with pytest.raises(ValueError, match="no such dataset"):
+        # on_done runs after the task's own work: the file it wrote is there
+        run_tasks(tasks, jobs, progress=False, on_done=lambda k: seen.append((k, Path(c).exists())))
+    assert seen == [("w", True)]
+    seen.clear()
+    run_tasks([Task("a", _write, (c, "y")), Task("b", _read_after, (c,), ("a",))], jobs,
+              progress=False, on_done=lambda k: seen.append((k, True)))  # fmt: skip
+    assert seen == [("a", True), ("b", True)]
+
+
 def test_task_lists_are_checked_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="unique"):
         check_tasks([Task("a", _threads), Task("a", _threads)])

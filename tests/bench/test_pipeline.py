@@ -3,6 +3,7 @@
 import json
 import os
 import shutil
+from dataclasses import replace
 
 import pytest
 
@@ -99,3 +100,39 @@ def test_bench_skips_finished_runs_and_dry_run_reports_them(tmp_path, capsys, ci
     summary = json.loads(next((tmp_path / "b" / "eval").rglob("train_summary.json")).read_text())
     assert summary["steps"] == 6 and "train/loss_mean" in summary["means"]
     assert "## Training diagnostics" in text and "| tiny | arfm | 1 |" in text
+
+
+def test_keep_holds_every_finished_unit_while_the_bench_runs(tmp_path, ci_bench_out, monkeypatch):
+    # With --keep, each unit's evaluations reach the kept folder as it finishes: a bench that
+    # stops half way (here its second unit fails) leaves the first there, and a fresh --out
+    # seeded from that folder has only the second to do.
+    from arfm.bench import protocols
+
+    out, keep = ci_bench_out("b"), tmp_path / "kept"
+    cfg = BenchConfig(
+        protocol="multitask", preset="ci", seeds=(0,), out=str(out), progress=False,
+        methods=("fm", "rwr"), jobs=1,
+    )  # fmt: skip
+    real = protocols.run_unit
+
+    def rwr_fails(dc, data, method, *rest):
+        if method == "rwr":
+            raise RuntimeError("the machine went away")
+        return real(dc, data, method, *rest)
+
+    monkeypatch.setattr(protocols, "run_unit", rwr_fails)
+    with pytest.raises(RuntimeError, match="went away"):
+        run_bench(cfg, keep)
+    monkeypatch.undo()
+    made = sorted(p.relative_to(out) for p in (out / "eval").rglob("*.json"))
+    assert sorted(p.relative_to(keep) for p in keep.rglob("*.json")) == made
+    assert any("fm" in p.parts and p.name.startswith("noise") for p in made)
+    assert not any("rwr" in p.parts for p in made)
+    assert not (keep / "tables.md").exists()  # tables are written when the bench finishes
+    fresh = ci_bench_out("fresh")
+    shutil.copytree(keep / "eval", fresh / "eval")
+    todo = [i["what"] for i in plan(replace(cfg, out=str(fresh))) if not i["done"]]
+    assert todo and all(" rwr " in what for what in todo)
+    run_bench(replace(cfg, out=str(fresh)), keep)
+    assert any("rwr" in p.parts for p in keep.rglob("noise*.json"))
+    assert not (fresh / "runs" / "tiny" / "fm").exists()  # fm was not trained again

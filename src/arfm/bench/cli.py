@@ -28,7 +28,7 @@ class BenchAction:
     report_only: bool = False
     """Only rebuild tables.md, results.json and the plots from the evaluation JSONs under --out (e.g. the committed results/ copy of a run); sampling with --arms: the tables of those arms alone."""
     keep: str = ""
-    """Then copy what the tables read (the units' evaluation JSONs and training summaries, each suite's eval/SUITE/labels.json; no checkpoint or dataset) into this folder and write the tables there, e.g. results/NAME: a copy that --report_only --out results/NAME rebuilds."""
+    """Copy what the tables read (the units' evaluation JSONs and training summaries, each suite's eval/SUITE/labels.json; no checkpoint or dataset) into this folder, after each unit that finishes and at the end, and write the tables there, e.g. results/NAME: a copy that --report_only --out results/NAME rebuilds, and that resumes the bench in a fresh --out if this one is lost."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -87,7 +87,10 @@ def run(args: argparse.Namespace) -> int:
                     "(the units not evaluated are listed as missing); leave out --arms"
                 )
             protocols.check_run_lengths(cfg)
-        path = protocols.write_tables(cfg, None, arms=True) if report else protocols.run_bench(cfg)
+        if report:
+            path = protocols.write_tables(cfg, None, arms=True)
+        else:
+            path = protocols.run_bench(cfg, Path(action.keep) if action.keep else None)
         if action.keep:
             path = protocols.keep_results(cfg, Path(action.keep), arms=report)
     except (ValueError, FileNotFoundError, RuntimeError) as err:

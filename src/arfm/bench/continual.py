@@ -32,6 +32,7 @@ import dataclasses
 import functools
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -301,9 +302,10 @@ def prepare_data(spec: Spec) -> None:
                     merge_datasets(sources, path, progress=spec.progress)
 
 
-def run(spec: Spec, jobs: int = 1) -> None:
+def run(spec: Spec, jobs: int = 1, on_done: Callable[[str], None] | None = None) -> None:
     """Train and evaluate what is missing, stage after stage; the (sequence, method, seed)
-    chains ``jobs`` at a time (arfm.bench.parallel; 0: one per core)."""
+    chains ``jobs`` at a time (arfm.bench.parallel; 0: one per core), ``on_done(key)`` after
+    each chain."""
     from arfm.bench.parallel import Task, job_count, run_tasks
 
     prepare_data(spec)
@@ -320,7 +322,7 @@ def run(spec: Spec, jobs: int = 1) -> None:
                     todo.append((f"{seq} {method} seed {seed}", (seq, method, seed, paths)))
     jobs = job_count(jobs, len(todo))
     tasks = [Task(key, run_chain, (spec, jobs, *args)) for key, args in todo]
-    run_tasks(tasks, jobs, progress=spec.progress, desc="stage sequences")
+    run_tasks(tasks, jobs, progress=spec.progress, desc="stage sequences", on_done=on_done)
 
 
 def run_chain(spec: Spec, jobs: int, seq: str, method: str, seed: int, paths: list[dict]) -> None:
@@ -647,8 +649,8 @@ class Continual(Protocol):
     def check_run_lengths(self, cfg: BenchConfig) -> None:
         """Nothing to check: the stage evaluations have no training summary beside them."""
 
-    def run(self, cfg: BenchConfig) -> None:
-        run(self.spec(cfg), cfg.jobs)
+    def run(self, cfg: BenchConfig, on_done: Callable[[str], None] | None = None) -> None:
+        run(self.spec(cfg), cfg.jobs, on_done)
 
     def recorded(self, cfg: BenchConfig) -> tuple[list[Path], list[Path]]:
         """Every chain's stage summaries and stage evaluations that exist."""

@@ -14,6 +14,8 @@ error, so a re-run does only what is missing. With ``jobs = 1`` the tasks run in
 in list order. A job process ends itself within about a second of its parent's death (a parent
 killed outright, e.g. by SIGTERM or SIGKILL, cannot stop its pool), so no orphaned stage goes on
 writing results into a folder that a re-run, perhaps with other settings, has taken over.
+``on_done`` is called in this process with the key of each task that has finished (e.g. to copy
+its results somewhere safe while the others run).
 """
 
 from __future__ import annotations
@@ -83,15 +85,21 @@ def _child_init(threads: int, quiet: bool, parent: int) -> None:
 
 
 def run_tasks(
-    tasks: Sequence[Task], jobs: int, progress: bool = True, desc: str = "stages"
-) -> dict[str, Any]:
+    tasks: Sequence[Task], jobs: int, progress: bool = True, desc: str = "stages",
+    on_done: Callable[[str], None] | None = None,
+) -> dict[str, Any]:  # fmt: skip
     """Run every task once its ``after`` tasks are done, ``jobs`` at a time; their results by
-    key."""
+    key. ``on_done(key)`` follows each task that finished without an error."""
     check_tasks(tasks)
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     if jobs == 1 or not tasks:
-        return {t.key: t.fn(*t.args) for t in tasks}
+        results = {}
+        for t in tasks:
+            results[t.key] = t.fn(*t.args)
+            if on_done is not None:
+                on_done(t.key)
+        return results
     from tqdm.auto import tqdm
 
     done: dict[str, Any] = {}
@@ -126,6 +134,8 @@ def run_tasks(
                 except BaseException as err:  # the first error is raised once the rest finish
                     error = error or err
                     outcome = f"failed ({type(err).__name__}: {err})"
+                if on_done is not None and t.key in done:
+                    on_done(t.key)
                 minutes = (time.perf_counter() - begun[t.key]) / 60
                 if progress:
                     bar.write(f"[arfm] {t.key}: {outcome}, {minutes:.1f} min")

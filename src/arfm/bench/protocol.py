@@ -13,7 +13,7 @@ Each protocol is one module and one entry of :data:`arfm.bench.registry.PROTOCOL
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -141,9 +141,10 @@ class Protocol:
         """Stop where evaluations under --out are of runs of another length than the preset's."""
         protocols.check_unit_lengths(cfg)
 
-    def run(self, cfg: BenchConfig) -> None:
-        """Collect, label, train and evaluate what is missing."""
-        protocols.run_units(cfg)
+    def run(self, cfg: BenchConfig, on_done: Callable[[str], None] | None = None) -> None:
+        """Collect, label, train and evaluate what is missing; ``on_done(key)`` after each unit
+        (arfm.bench.parallel.run_tasks)."""
+        protocols.run_units(cfg, on_done)
 
     def recorded(self, cfg: BenchConfig) -> tuple[list[Path], list[Path]]:
         """The training summaries and evaluation JSONs of the run's units that exist (what its

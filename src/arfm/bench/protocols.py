@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -53,14 +53,19 @@ def check_run_lengths(cfg: BenchConfig) -> None:
     cfg.definition.check_run_lengths(cfg)
 
 
-def run_bench(cfg: BenchConfig) -> Path:
+def run_bench(cfg: BenchConfig, keep: Path | None = None) -> Path:
     """Train and evaluate what is missing, then write the tables. No lock on the whole --out:
     two benches with disjoint --methods may share it; each dataset, run folder and evaluation
-    takes its own lock, so overlapping work meets a clear error instead of mixing."""
+    takes its own lock, so overlapping work meets a clear error instead of mixing. With
+    ``keep`` (--keep), what the tables read is copied there after every unit that finishes
+    (:func:`copy_records`), so a long run whose --out is lost leaves its finished units in
+    ``keep``."""
     started = time.perf_counter()
     check_bench(cfg)
     check_writable(Path(cfg.out), "the bench's outputs")
-    cfg.definition.run(cfg)
+    whole = dataclasses.replace(cfg, arms=())  # as the --keep after the run copies
+    on_done = None if keep is None else lambda key: copy_records(whole, keep)
+    cfg.definition.run(cfg, on_done)
     return write_tables(cfg, time.perf_counter() - started)
 
 
@@ -100,19 +105,33 @@ def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
     and write the tables there: a small copy (no checkpoint, no dataset) that ``--report_only
     --out DEST`` rebuilds, e.g. the committed ``results/`` folder of a run. Files already in
     ``dest`` are kept unless the copy replaces them. Returns ``dest``'s tables.md."""
+    if not arms:  # the tables are of the whole protocol: so is what they read
+        cfg = dataclasses.replace(cfg, arms=())
+    copy_records(cfg, dest)
+    return write_tables(dataclasses.replace(cfg, out=str(Path(dest))), None, arms=arms)
+
+
+def copy_records(cfg: BenchConfig, dest: Path) -> list[Path]:
+    """Copy what the tables of ``cfg`` read from --out into ``dest`` (:func:`keep_results`),
+    each file atomically and only where ``dest`` lacks it or holds other bytes; returns the
+    files written."""
+    import filecmp
     import shutil
 
     from arfm.io import atomic_write
 
     root = Path(cfg.out)
     check_keep(cfg, dest)
-    if not arms:  # the tables are of the whole protocol: so is what they read
-        cfg = dataclasses.replace(cfg, arms=())
     summaries, evaluations = cfg.definition.recorded(cfg)
     records = sorted((root / "eval").glob(f"*/{stages.LABELS_RECORD}"))
+    written = []
     for path in [*summaries, *evaluations, *records]:
-        atomic_write(dest / path.relative_to(root), lambda tmp, src=path: shutil.copyfile(src, tmp))
-    return write_tables(dataclasses.replace(cfg, out=str(Path(dest))), None, arms=arms)
+        target = Path(dest) / path.relative_to(root)
+        if target.is_file() and filecmp.cmp(path, target, shallow=False):
+            continue
+        atomic_write(target, lambda tmp, src=path: shutil.copyfile(src, tmp))
+        written.append(target)
+    return written
 
 
 def head(cfg: BenchConfig) -> str:
@@ -285,9 +304,9 @@ def check_unit_lengths(cfg: BenchConfig) -> None:
         )
 
 
-def run_units(cfg: BenchConfig) -> None:
+def run_units(cfg: BenchConfig, on_done: Callable[[str], None] | None = None) -> None:
     """Prepare every suite not yet evaluated and train and evaluate its missing (unit, seed)
-    runs, ``--jobs`` at a time (arfm.bench.parallel)."""
+    runs, ``--jobs`` at a time (arfm.bench.parallel), ``on_done(key)`` after each."""
     root = Path(cfg.out)
     todo = []
     for suite in cfg.suites:
@@ -308,7 +327,7 @@ def run_units(cfg: BenchConfig) -> None:
                 todo.append((f"{suite} {name} seed {seed}", dc, rest))
     jobs = job_count(cfg.jobs, len(todo))
     tasks = [Task(key, run_unit, (stages.in_job(dc, jobs), *rest)) for key, dc, rest in todo]
-    run_tasks(tasks, jobs, progress=cfg.progress, desc="trainings and evaluations")
+    run_tasks(tasks, jobs, progress=cfg.progress, desc="trainings and evaluations", on_done=on_done)
 
 
 def run_unit(
