@@ -196,6 +196,13 @@ def test_a_tiny_sampling_bench_runs_and_logs_the_sampled_share(tmp_path, monkeyp
     assert "Machine: " in text and "not recorded" not in text
     uniform = tmp_path / "s" / "runs" / "tiny" / "fm" / "seed0" / "train_log.jsonl"
     assert "train/sampled_frac" not in json.loads(uniform.read_text().splitlines()[0])
+    # the table's T is the temperature the sampler drew with (fixed here), – for uniform batches
+    table = text.split("## Where the quality signal enters")[1].split("\n\n")[2]
+    assert table.splitlines()[0].endswith("| sampled share | T |")
+    assert next(r for r in table.splitlines() if r.startswith("| fm-sample-episode-T1 |")).endswith(
+        "| 1 |"
+    )
+    assert next(r for r in table.splitlines() if r.startswith("| fm |")).endswith("| – | – |")
 
 
 def test_report_only_with_arms_tables_those_arms_alone(tmp_path, capsys):

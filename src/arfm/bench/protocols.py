@@ -348,6 +348,7 @@ SUMMARY_KEYS = (
     "train/ess_frac",
     "train/cond_rms",
     "train/sampled_frac",
+    "train/sampling_temperature",
 )
 
 

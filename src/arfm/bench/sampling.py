@@ -104,7 +104,7 @@ def _sr(results: dict, name: str, sigma: float) -> float | None:
 def sampling_table(results: dict, summaries: dict) -> str:
     """results: arm -> noise label -> {seed: result}; summaries: arm -> [summary per seed]."""
     header = ["arm", "method", "frames drawn", *(f"SR σ = {s:g}" for s in NOISE)]
-    header += [*(f"gap closed σ = {s:g}" for s in NOISE), "ESS/B", "sampled share"]
+    header += [*(f"gap closed σ = {s:g}" for s in NOISE), "ESS/B", "sampled share", "T"]
     rows = []
     for d in (d for d in draws() if d.name in results):  # the arms of the report
         cells = []
@@ -115,7 +115,7 @@ def sampling_table(results: dict, summaries: dict) -> str:
             sr, lo, hi = (_sr(results, n, sigma) for n in (d.name, "fm", "fm_oracle"))
             ok = None not in (sr, lo, hi) and hi > lo
             cells.append(f"{(sr - lo) / (hi - lo):+.2f}" if ok else "–")
-        for key in ("train/ess_frac", "train/sampled_frac"):
+        for key in ("train/ess_frac", "train/sampled_frac", "train/sampling_temperature"):
             mean = mean_diagnostic(summaries, d.name, key)
             cells.append("–" if mean is None else f"{mean:.3g}")
         rows.append([d.name, method_label(d.method), d.setting_text, *cells])
@@ -125,7 +125,9 @@ def sampling_table(results: dict, summaries: dict) -> str:
         "standard deviation between seeds; gap closed: (SR − SR_fm) / (SR_fm_oracle − SR_fm) of "
         "the pooled SRs; ESS/B: the batch weights' effective share (1 for uniform weights), "
         "sampled share: 1 / (N Σ p²), the share of the frames the sampler draws from (1 for "
-        "uniform batches), both means over the last 10% of training and over seeds.\n\n"
+        "uniform batches), both means over the last 10% of training and over seeds; T: the "
+        "sampler's temperature (chosen from the data for a target share), mean over seeds (– where "
+        "the training summaries record none, e.g. for uniform batches).\n\n"
         + markdown_table(header, rows)
     )
 
