@@ -85,6 +85,34 @@ def test_a_merge_is_refused_before_anything_is_written(two_sources, tmp_path):
 
 
 @pytest.mark.slow
+def _relabel_record(root, **config) -> None:
+    """Give the label table of ``root`` the record `arfm label` with these options writes."""
+    from arfm.config import to_dict
+    from arfm.data.labels import read_labels, write_labels
+    from arfm.rewards.config import LabelConfig
+
+    table, metadata = read_labels(root)
+    write_labels(root, table, {**metadata, "config": to_dict(LabelConfig(**config))})
+
+
+def test_sources_labelled_alike_merge_whatever_their_own_inputs_and_how_the_labeller_ran(
+    two_sources, tmp_path
+):
+    import shutil
+
+    a, b = (shutil.copytree(s, tmp_path / s.name) for s in two_sources)
+    # how the labeller ran and each dataset's own outcome file do not make the labels differ
+    _relabel_record(a, workers=4, progress=False, plots=False)
+    _relabel_record(b, workers=1, success_file="outcomes.json")
+    sources = [Source(str(a), Selection(episodes_per_task=1)), Source(str(b))]
+    LabelTable.load(merge_datasets(sources, tmp_path / "m", progress=False))  # validates them
+    # a setting that decides the advantages does, and the refusal names it
+    _relabel_record(b, gamma=0.9, workers=1)
+    with pytest.raises(ValueError, match=r"other labelling settings \(gamma\)"):
+        merge_datasets(sources, tmp_path / "m2", progress=False)
+    assert not (tmp_path / "m2").exists()
+
+
 def test_video_sources_merge_into_a_video_dataset(tmp_path):
     from tests.data.builders import metaworld_episode, write_dataset
 

@@ -12,7 +12,6 @@ last checkpoint.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
@@ -32,6 +31,7 @@ from arfm.bench.report import read_result
 from arfm.core.settings import AlphaSolverConfig
 from arfm.io import atomic_write_json
 from arfm.objectives.registry import check_methods
+from arfm.rewards.config import label_settings
 
 
 @dataclass(frozen=True)
@@ -325,25 +325,6 @@ def label_suite(
     settings = suite_label_settings(base, data, evaluated, also)
     stage_label(base, data, settings)
     record_labels(base, evaluated, settings)
-
-
-# LabelConfig fields that do not change the labels (how the labeller runs, what it draws, and
-# whether it may run with few components: it labels the same either way)
-NOT_LABELS = ("workers", "plots", "plot_episodes", "progress", "allow_missing")
-
-
-def label_settings(config: dict) -> dict:
-    """The settings of a LabelConfig dict that decide the labels (the labels' own record of
-    their config, or the one wanted): two label tables with equal settings on one dataset are
-    equal. A record written before a field existed gets that field's default (a new option
-    whose default leaves the labels unchanged does not make existing labels look stale)."""
-    from arfm.config import from_dict, to_dict
-    from arfm.rewards.config import LabelConfig
-
-    # A record of fields that no longer exist is compared as it is (so it differs).
-    with contextlib.suppress(ValueError, TypeError):
-        config = to_dict(from_dict(LabelConfig, config))
-    return json.loads(json.dumps({k: v for k, v in config.items() if k not in NOT_LABELS}))
 
 
 def train_config(cfg: PipelineConfig, data: Path, method: str, out: Path):

@@ -46,8 +46,15 @@ def read_collection(root: str | Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+SOURCE_INPUTS = ("camera_main", "camera_wrist", "joints", "success", "success_file")
+"""LabelConfig fields that name a source's own inputs (its keys, where its outcomes come from),
+which may differ between the datasets of one merge."""
+
+
 def source_labels(roots: Sequence[str | Path]) -> list[tuple[pa.Table, dict]]:
-    """Every source's validated label table and metadata; one reward configuration for all."""
+    """Every source's validated label table and metadata; one reward configuration for all: the
+    settings that decide the labels (arfm.rewards.config.label_settings), each source's own
+    inputs (SOURCE_INPUTS) aside, must be equal, so that the merged advantages are of one kind."""
     from arfm.data.labels import read_labels, validate_labels
 
     found = []
@@ -58,13 +65,26 @@ def source_labels(roots: Sequence[str | Path]) -> list[tuple[pa.Table, dict]]:
         except ValueError as err:
             raise type(err)(f"cannot carry the labels of {root} over: {err}") from None
         found.append((table, metadata))
-    configs = {json.dumps(m.get("config"), sort_keys=True) for _, m in found}
-    if len(configs) > 1:
-        raise ValueError(
-            "the sources' labels were made with different labelling configurations; label "
-            "every source with the same `arfm label` options first"
-        )
+    settings = [reward_settings(m.get("config")) for _, m in found]
+    for root, other in zip(roots[1:], settings[1:], strict=True):
+        if other != settings[0]:
+            fields = sorted(k for k in settings[0].keys() | other.keys()
+                            if settings[0].get(k) != other.get(k))  # fmt: skip
+            raise ValueError(
+                f"the labels of {roots[0]} and {root} were made with other labelling settings "
+                f"({', '.join(fields)}); label every source with the same `arfm label` "
+                "settings first"
+            )
     return found
+
+
+def reward_settings(config: dict | None) -> dict:
+    """What of a label record's configuration must agree between the sources of a merge."""
+    from arfm.rewards.config import label_settings
+
+    if config is None:  # labels not made by `arfm label` (e.g. synthetic tables)
+        return {}
+    return {k: v for k, v in label_settings(config).items() if k not in SOURCE_INPUTS}
 
 
 def write_collection(

@@ -6,6 +6,8 @@ no image library.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -149,3 +151,21 @@ class LabelConfig:
                 f"give --success or --success_file, not both (got --success {self.success} and "
                 f"--success_file {self.success_file})"
             )
+
+
+NOT_LABELS = ("workers", "plots", "plot_episodes", "progress", "allow_missing")
+"""LabelConfig fields that do not change the labels: how the labeller runs, what it draws, and
+whether it may run with few components (it labels the same either way)."""
+
+
+def label_settings(config: dict) -> dict:
+    """The settings of a LabelConfig dict that decide the labels (the labels' own record of
+    their config, or the one wanted): two label tables with equal settings on one dataset are
+    equal. A record written before a field existed gets that field's default (a new option
+    whose default leaves the labels unchanged does not make existing labels look stale)."""
+    from arfm.config import from_dict, to_dict
+
+    # A record of fields that no longer exist is compared as it is (so it differs).
+    with contextlib.suppress(ValueError, TypeError):
+        config = to_dict(from_dict(LabelConfig, config))
+    return json.loads(json.dumps({k: v for k, v in config.items() if k not in NOT_LABELS}))
