@@ -72,3 +72,27 @@ def test_a_bench_refuses_evaluations_of_runs_of_another_length(tmp_path):
     summary_path(tmp_path, "tiny", "fm", 1).write_text(json.dumps({"steps": steps + 1}))
     with pytest.raises(ValueError, match=rf"1 evaluated run.*tiny fm seed 1: {steps + 1}.*move"):
         check_run_lengths(cfg)
+
+
+def test_a_continual_stage_trained_to_another_length_is_refused(tmp_path):
+    import json
+
+    import pytest
+
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.continual import summary_path
+    from arfm.bench.presets import BENCH_PRESETS
+    from arfm.bench.protocols import check_run_lengths
+
+    cfg = BenchConfig(protocol="continual", preset="ci", seeds=(0,), out=str(tmp_path))
+    steps = BENCH_PRESETS["ci"].steps
+    for i, trained in ((0, steps), (1, steps + 1)):
+        path = summary_path(tmp_path, "G2>G1+O1", "fm", 0, i)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"steps": trained}))
+    with pytest.raises(
+        ValueError, match=rf"1 evaluated run.*G2>G1\+O1 fm seed 0 stage 2: {steps + 1}"
+    ):
+        check_run_lengths(cfg)
+    summary_path(tmp_path, "G2>G1+O1", "fm", 0, 1).write_text(json.dumps({"steps": steps}))
+    check_run_lengths(cfg)  # every stage at the preset's length

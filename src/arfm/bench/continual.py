@@ -647,7 +647,15 @@ class Continual(Protocol):
         check(self.spec(cfg))
 
     def check_run_lengths(self, cfg: BenchConfig) -> None:
-        """Nothing to check: the stage evaluations have no training summary beside them."""
+        """Stop where a stage's training summary records another length than the preset's."""
+        spec = self.spec(cfg)
+        protocols.refuse_other_lengths(cfg, [
+            (f"{seq} {method} seed {seed} stage {i + 1}",
+             summary_path(spec.root, seq, method, seed, i))
+            for seq in spec.sequences
+            for i in range(len(parse_sequence(seq)))
+            for method in spec.methods for seed in spec.seeds
+        ])  # fmt: skip
 
     def run(self, cfg: BenchConfig, on_done: Callable[[str], None] | None = None) -> None:
         run(self.spec(cfg), cfg.jobs, on_done)

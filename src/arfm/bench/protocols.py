@@ -283,16 +283,23 @@ def check_unit_lengths(cfg: BenchConfig) -> None:
     after a change of the preset's length its old evaluations would stand in the tables for runs
     of the new length."""
     root = Path(cfg.out)
+    refuse_other_lengths(cfg, [
+        (f"{suite} {name} seed {seed}", layout.summary_path(root, suite, name, seed))
+        for suite in cfg.suites for name in cfg.names for seed in cfg.seeds
+    ])  # fmt: skip
+
+
+def refuse_other_lengths(cfg: BenchConfig, summaries: Sequence[tuple[str, Path]]) -> None:
+    """Raise where one of the (label, train_summary.json) ``summaries`` that exist records
+    another training length than the preset's (:func:`check_unit_lengths`)."""
+    root = Path(cfg.out)
     steps = cfg.scale.steps
     other = []
-    for suite in cfg.suites:
-        for name in cfg.names:
-            for seed in cfg.seeds:
-                path = layout.summary_path(root, suite, name, seed)
-                if path.is_file():
-                    trained = json.loads(path.read_text()).get("steps")
-                    if trained is not None and trained != steps:
-                        other.append(f"{suite} {name} seed {seed}: {trained}")
+    for label, path in summaries:
+        if path.is_file():
+            trained = json.loads(path.read_text()).get("steps")
+            if trained is not None and trained != steps:
+                other.append(f"{label}: {trained}")
     if other:
         shown = ", ".join(other[:4]) + (f" and {len(other) - 4} more" if len(other) > 4 else "")
         raise ValueError(
