@@ -45,7 +45,7 @@ def test_grid_table_layout_on_fixed_inputs():
         "| method | goal | long | average |\n"
         "|---|---|---|---|\n"
         "| fm | 50.0 [23.7, 76.3] | 20.0 [5.7, 51.0] | 35.0 [18.1, 56.7] |\n"
-        "| arfm | 70.0 [39.7, 89.2] | – | 70.0 [39.7, 89.2] |\n"
+        "| arfm | 70.0 [39.7, 89.2] | – | – |\n"  # no average of a row that lacks a column
     )
 
 

@@ -245,13 +245,16 @@ def grid_table(
     average: str | None = None,
     column_label=str,
 ) -> str:
-    """Rows = methods, columns = e.g. suites or noise levels; optional pooled average column."""
+    """Rows = methods, columns = e.g. suites or noise levels; optional pooled average column,
+    – in a row that lacks a column (an average of the columns present would stand for all)."""
     header = [corner, *(column_label(c) for c in columns)] + ([average] if average else [])
     rows = []
     for method, by_col in cells.items():
         row = [method_label(method)] + [by_col[c].text() if c in by_col else "–" for c in columns]
-        if average:
-            present = [by_col[c] for c in columns if c in by_col]
+        if average and not all(c in by_col for c in columns):
+            row.append("–")
+        elif average:
+            present = [by_col[c] for c in columns]
             avg = Cell(
                 sum(c.successes for c in present),
                 sum(c.n for c in present),
