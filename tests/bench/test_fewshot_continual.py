@@ -93,6 +93,19 @@ def test_forgetting_is_nbt_of_each_suite_first_learned_before_the_last_stage():
     assert total == pytest.approx((max(0, 0.6 - 0.3) + max(0, 0.7 - 0.8)) / 2)
 
 
+def test_forgetting_compares_a_suite_on_the_seeds_both_of_its_stages_hold():
+    stages = continual.parse_sequence("G2>G1+O1")
+    ten = lambda k: _result([1] * k + [0] * (10 - k))  # noqa: E731
+    # seed 1 has its first stage only (a partial run): NBT on seed 0 alone, 0.8 -> 0.6
+    by_stage = {
+        0: {"goal": {0: ten(8), 1: ten(2)}},
+        1: {"goal": {0: ten(6)}, "object": {0: ten(5)}},
+    }
+    per_suite, total = continual.forgetting(stages, by_stage)
+    assert per_suite == pytest.approx({"goal": 0.2}) and total == pytest.approx(0.2)
+    assert continual.forgetting(stages, by_stage, {1}) == ({}, None)  # seed 1: nothing to compare
+
+
 def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_path):
     spec = continual.Spec(tmp_path, ("G2>G1+O1",), ("fm", "arfm"), (0, 1), base=None)
     r = {  # method -> stage -> suite -> {seed: successes of 4 episodes}

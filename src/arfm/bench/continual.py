@@ -380,13 +380,16 @@ def missing(spec: Spec) -> list[str]:
 
 
 def forgetting(stages_, by_stage: dict, seeds=None) -> tuple[dict[str, float], float | None]:
-    """suite -> NBT, and the sequence's NBT, from the SRs pooled over ``seeds`` (all: None)."""
+    """suite -> NBT, and the sequence's NBT, from the SRs pooled over ``seeds`` (all: None) that
+    both of a suite's evaluations hold (a partial run's seeds differ between stages)."""
     last = len(stages_) - 1
     per_suite, before, after = {}, [], []
     for suite, i in first_stage(stages_).items():
         if i == last:
             continue
-        a, b = (_sr(by_stage.get(j, {}).get(suite, {}), seeds) for j in (i, last))
+        first, final = (by_stage.get(j, {}).get(suite, {}) for j in (i, last))
+        both = set(first) & set(final) & (set(first) if seeds is None else set(seeds))
+        a, b = _sr(first, both), _sr(final, both)
         if a is None or b is None:
             continue
         per_suite[suite] = negative_backward_transfer([a], [b])
