@@ -87,6 +87,9 @@ def fewshot_tables(results: dict, methods, ks, suite: str) -> str:
     avg = cells(results, methods, ks)
     parts = [
         f"## Few-shot success rate on {suite}, averaged over {next(iter(pooled_noise(NOISE)))}\n",
+        "Each method trains on the first k demonstrations of every task; the advantages the "
+        "reinforced methods use are the whole dataset's (standardised per task over all its "
+        "demonstrations), so they rank the k among all of them.\n",
         grid_table(avg, order, average="average", column_label=lambda k: f"{k}-shot"),
     ]
     header = ["method"] + [f"{k}-shot σ = {s:g}" for k in order for s in NOISE]
