@@ -137,6 +137,28 @@ def test_a_summary_records_the_machine_only_for_training_done_in_its_process(tmp
     assert "trained_in" not in trained
 
 
+def test_a_report_writes_no_summary_of_a_training_in_progress(tmp_path):
+    from arfm.bench.protocols import summarise_run
+
+    run = tmp_path / "run"
+
+    def checkpoint(step: int) -> None:  # a checkpoint folder as arfm train writes it, and last
+        folder = run / "checkpoints" / f"{step:06d}" / "pretrained_model"
+        folder.mkdir(parents=True)
+        (folder / "model.safetensors").write_bytes(b"")
+        (run / "checkpoints" / "last").unlink(missing_ok=True)
+        (run / "checkpoints" / "last").symlink_to(f"{step:06d}")
+
+    checkpoint(5)
+    rows = [{"step": s, "time/step_s": 0.1} for s in range(1, 7)]
+    (run / "train_log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    path = tmp_path / "summary.json"
+    assert summarise_run(run, path, steps=10) is None  # 10 asked, the newest checkpoint at 5
+    assert not path.exists()
+    checkpoint(10)
+    assert summarise_run(run, path, steps=10)["steps"] == 6 and path.is_file()
+
+
 def test_the_section_says_what_a_cell_of_the_protocol_pools():
     pooled = {"s": {"m": {"0": {"successes": 1, "n": 4, "seed_srs": [0.25]}}}}
     chains = BenchConfig(protocol="continual", preset="ci", seeds=(0,), out="c")

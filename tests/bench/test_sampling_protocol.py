@@ -114,12 +114,13 @@ def test_the_table_gives_the_gap_each_arm_closes():
         "fm_oracle": {"0": {0: _result([1, 1, 1, 0])}},
         "fm-sample-episode-T1": {"0": {0: _result([1, 1, 0, 0])}},
     }
-    summaries = {"fm-sample-episode-T1": [{"means": {"train/sampled_frac": 0.4}}]}
+    means = {"train/sampled_frac": 0.4, "train/sampling_temperature": 1.0}
+    summaries = {"fm-sample-episode-T1": [{"means": means}]}
     text = sampling.sampling_table(results, summaries)
     row = next(r for r in text.splitlines() if r.startswith("| fm-sample-episode-T1 |"))
-    # (50 - 25) / (75 - 25) = 0.5 at sigma 0; nothing at 0.2; ESS/B not logged; share 0.4
+    # (50 - 25) / (75 - 25) = 0.5 at sigma 0; nothing at 0.2; ESS/B not logged; share 0.4; T 1
     assert "advantage sampling, episode unit, T = 1" in row
-    assert row.endswith("| +0.50 | – | – | 0.4 |")
+    assert row.endswith("| +0.50 | – | – | 0.4 | 1 |")
 
 
 def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questions():

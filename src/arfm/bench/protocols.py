@@ -359,17 +359,23 @@ SUMMARY_KEYS = (
 )
 
 
-def summarise_run(run: Path, path: Path, machine: bool = False) -> dict | None:
+def summarise_run(
+    run: Path, path: Path, machine: bool = False, steps: int | None = None
+) -> dict | None:
     """The small record of a training run kept beside its evaluations (and in results/): its
     length, over the last 10% of its steps the mean of each diagnostic it logged, the time of
     its steps (their median and their sum, without start-up and checkpoints), the machine that
     trained it (the run folder's record, twins.RECORD; where there is none and
     ``machine`` is set, by the process that has just trained it, this one's) and, for a run
     linked from its twin (arfm.bench.twins), the folder of the run that trained it. Written
-    once; None when the run has no log."""
+    once; None when the run has no log, or, given ``steps``, no checkpoint at that length yet
+    (a training in progress, e.g. while a --report_only reads the folder: its summary would
+    stand for the finished run)."""
     if path.is_file():
         return json.loads(path.read_text())
     if not (run / "train_log.jsonl").is_file():
+        return None
+    if steps is not None and not stages.trained(run, steps):
         return None
     rows = stages.read_log(run)
     tail = rows[-max(1, len(rows) // 10) :]
@@ -460,6 +466,7 @@ def run_summaries(cfg: BenchConfig, suite: str) -> dict[str, list[dict]]:
             summarise_run(
                 layout.run_dir(root, suite, name, seed),
                 layout.summary_path(root, suite, name, seed),
+                steps=cfg.scale.steps,  # a run in progress beside this report: none yet
             )
             for seed in cfg.seeds
         )
