@@ -261,6 +261,18 @@ def flatten(config: object) -> dict[str, Any]:
     return {name: get_path(config, name) for name, _, _ in iter_leaves(type(config))}
 
 
+def differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """The dotted keys in which two nested dicts differ (a key missing on one side differs)."""
+    out = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += differences(x, y, f"{prefix}{key}.")
+        elif x != y:
+            out.append(f"{prefix}{key}")
+    return out
+
+
 def to_dict(config: object) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(config):  # type: ignore[arg-type]

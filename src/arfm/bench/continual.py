@@ -164,6 +164,25 @@ def summary_path(root: Path, sequence: str, method: str, seed: int, i: int) -> P
     return layout.stage_summary_path(root, folder(sequence), method, seed, i)
 
 
+def chain_stages(spec: Spec) -> list[tuple[str, str, int, int]]:
+    """Every (sequence, method, seed, stage index) of the run."""
+    return [
+        (seq, method, seed, i)
+        for seq in spec.sequences
+        for method in spec.methods
+        for seed in spec.seeds
+        for i in range(len(parse_sequence(seq)))
+    ]
+
+
+def stage_summaries(spec: Spec) -> list[tuple[str, Path]]:
+    """Every stage's training summary path, with the stage it is of, as text."""
+    return [
+        (f"{seq} {method} seed {seed} stage {i + 1}", summary_path(spec.root, seq, method, seed, i))
+        for seq, method, seed, i in chain_stages(spec)
+    ]
+
+
 # ----------------------------------------------------------------------------- work
 @dataclass(frozen=True)
 class Spec:
@@ -651,14 +670,7 @@ class Continual(Protocol):
 
     def check_run_lengths(self, cfg: BenchConfig) -> None:
         """Stop where a stage's training summary records another length than the preset's."""
-        spec = self.spec(cfg)
-        protocols.refuse_other_lengths(cfg, [
-            (f"{seq} {method} seed {seed} stage {i + 1}",
-             summary_path(spec.root, seq, method, seed, i))
-            for seq in spec.sequences
-            for i in range(len(parse_sequence(seq)))
-            for method in spec.methods for seed in spec.seeds
-        ])  # fmt: skip
+        protocols.refuse_other_lengths(cfg, stage_summaries(self.spec(cfg)))
 
     def run(self, cfg: BenchConfig, on_done: Callable[[str], None] | None = None) -> None:
         run(self.spec(cfg), cfg.jobs, on_done)
@@ -666,16 +678,12 @@ class Continual(Protocol):
     def recorded(self, cfg: BenchConfig) -> tuple[list[Path], list[Path]]:
         """Every chain's stage summaries and stage evaluations that exist."""
         spec = self.spec(cfg)
-        summaries, evaluations = [], []
-        for seq in spec.sequences:
-            stages_ = parse_sequence(seq)
-            for method in spec.methods:
-                for seed in spec.seeds:
-                    for i in range(len(stages_)):
-                        summaries.append(summary_path(spec.root, seq, method, seed, i))
-                        evaluations += [
-                            eval_path(spec.root, seq, method, seed, i, s) for s in seen(stages_, i)
-                        ]
+        summaries = [path for _, path in stage_summaries(spec)]
+        evaluations = [
+            eval_path(spec.root, seq, method, seed, i, s)
+            for seq, method, seed, i in chain_stages(spec)
+            for s in seen(parse_sequence(seq), i)
+        ]
         return [p for p in summaries if p.is_file()], [p for p in evaluations if p.is_file()]
 
     def report(self, cfg: BenchConfig) -> Report:

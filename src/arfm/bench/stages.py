@@ -28,6 +28,7 @@ from arfm.bench.presets import (
     DEMO_TASKS,
 )
 from arfm.bench.report import read_result
+from arfm.config import differences
 from arfm.core.settings import AlphaSolverConfig
 from arfm.io import atomic_write_json
 from arfm.objectives.registry import check_methods
@@ -231,18 +232,6 @@ def stale_label_settings(
     except (FileNotFoundError, ValueError):
         return None
     return differences(found, wanted_label_settings(cfg, settings))
-
-
-def differences(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """The dotted keys in which two nested dicts differ (a key missing on one side differs)."""
-    out = []
-    for key in sorted(set(a) | set(b)):
-        x, y = a.get(key), b.get(key)
-        if isinstance(x, dict) and isinstance(y, dict):
-            out += differences(x, y, f"{prefix}{key}.")
-        elif x != y:
-            out.append(f"{prefix}{key}")
-    return out
 
 
 def stage_label(cfg: PipelineConfig, data: Path, settings: dict | None = None) -> dict:

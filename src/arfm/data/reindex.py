@@ -65,11 +65,11 @@ def source_labels(roots: Sequence[str | Path]) -> list[tuple[pa.Table, dict]]:
         except ValueError as err:
             raise type(err)(f"cannot carry the labels of {root} over: {err}") from None
         found.append((table, metadata))
+    from arfm.config import differences
+
     settings = [reward_settings(m.get("config")) for _, m in found]
     for root, other in zip(roots[1:], settings[1:], strict=True):
-        if other != settings[0]:
-            fields = sorted(k for k in settings[0].keys() | other.keys()
-                            if settings[0].get(k) != other.get(k))  # fmt: skip
+        if fields := differences(settings[0], other):
             raise ValueError(
                 f"the labels of {roots[0]} and {root} were made with other labelling settings "
                 f"({', '.join(fields)}); label every source with the same `arfm label` "
