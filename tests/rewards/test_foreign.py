@@ -16,6 +16,8 @@ from arfm.data.labels import LABELS_FILE, SUMMARY_FILE
 from arfm.rewards.components import COMPONENT_NAMES, shrink
 from arfm.rewards.config import LabelConfig, RewardConfig, SegmentationConfig
 from arfm.rewards.inputs import (
+    _resolve_key,
+    cameras,
     detect_layout,
     feature_names,
     generic_keys,
@@ -235,6 +237,30 @@ def test_known_layouts_keep_their_gripper_convention(tmp_path):
     assert s["inputs"]["gripper_dims"] == [3]
 
 
+def test_label_warns_of_one_episode_groups_and_a_success_column_never_true(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    tasks = ["reach", "reach", "reach", "push"]
+    episodes = [metaworld_episode(rng, t, 12, 16, 0.0, False) for t in tasks]
+    root = write_dataset(tmp_path / "mw", episodes, fps=80)
+    assert main(["label", "--dataset.root", str(root), *QUIET]) == 0
+    err = capsys.readouterr().err
+    summary = json.loads((root / SUMMARY_FILE).read_text())
+    alone, never = summary["warnings"]
+    assert "1 of 2 advantage groups (--group task) hold one episode ('push')" in alone
+    assert "no episode succeeds by the column next.success" in never and "--success all" in never
+    assert f"arfm label: warning: {alone}" in err
+    # The advantages of the lone episode measure time alone: they rise through the episode.
+    table = pq.read_table(root / LABELS_FILE).to_pandas()
+    push = table[table.episode_index == 3].sort_values("frame_index")
+    assert np.all(np.diff(push.advantage.to_numpy()) > 0)
+    # Compared across tasks, or with the outcomes given, neither holds.
+    args = ["--group", "all", "--success", "all"]
+    assert main(["label", "--dataset.root", str(root), *args, *QUIET]) == 0
+    assert json.loads((root / SUMMARY_FILE).read_text())["warnings"] == []
+    err = capsys.readouterr().err
+    assert "advantage groups" not in err and "no episode succeeds" not in err
+
+
 def _meta(features: dict) -> DatasetMeta:
     return DatasetMeta(Path("."), 30.0, features, 0, (), {})
 
@@ -285,6 +311,45 @@ def test_camera_and_joint_detection_rules():
     state_only = {k: vector for k in ("observation.joints", "observation.environment_state")}
     assert detect_layout(_meta(state_only)).name == "metaworld"
     assert detect_layout(_meta({"observation.joints": vector})).name == "generic"
+
+
+def test_a_layout_is_recognised_only_when_every_camera_is_its_own():
+    libero = {k: _camera() for k in ("observation.images.image", "observation.images.image2")}
+    assert detect_layout(_meta(libero)).name == "libero"
+    assert detect_layout(_meta({"observation.images.image": _camera()})).name == "libero"
+    # A converted set whose front view is named image, beside a wrist camera LIBERO lacks: the
+    # generic rules, which find its wrist camera (LIBERO's keys would have dropped it).
+    converted = {k: _camera() for k in ("observation.images.image", "observation.images.wrist")}
+    meta = _meta({**converted, "observation.state": {"dtype": "float32", "shape": (6,)}})
+    assert detect_layout(meta).name == "generic"
+    keys = generic_keys(meta)
+    assert keys["camera_wrist"][0] == "observation.images.wrist"
+    assert keys["camera_main"][0] == "observation.images.image"
+    metaworld = {
+        k: _camera() for k in ("observation.images.corner", "observation.images.gripperPOV")
+    }
+    assert detect_layout(_meta(metaworld)).name == "metaworld"
+    extra = {**metaworld, "observation.images.top": _camera()}
+    assert detect_layout(_meta(extra)).name == "generic"
+
+
+def test_depth_maps_are_not_cameras():
+    depth = {**_camera(), "dtype": "video", "info": {"is_depth_map": True}}
+    legacy = {**_camera(), "dtype": "video", "video_info": {"video.is_depth_map": True}}
+    meta = _meta(
+        {
+            "observation.images.wrist_depth": depth,
+            "observation.images.top_depth": legacy,
+            "observation.images.wrist": _camera(),
+            "observation.images.front": _camera(),
+        }
+    )
+    assert cameras(meta) == ["observation.images.wrist", "observation.images.front"]
+    keys = generic_keys(meta)
+    assert keys["camera_wrist"][0] == "observation.images.wrist"
+    assert keys["camera_main"][0] == "observation.images.front"
+    with pytest.raises(DatasetError, match="depth map"):
+        _resolve_key(meta, "camera_wrist", "observation.images.wrist_depth", (None, ""), True)
 
 
 def test_action_names_in_lerobots_spellings_pick_the_gripper():

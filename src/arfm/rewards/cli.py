@@ -81,4 +81,6 @@ def run(args: argparse.Namespace) -> int:
     for task, t in r["per_task"].items():
         print(f"  {task}: {ranking_figures(t)}")
     print(f"mean over tasks: {ranking_figures(r['mean'])}")
+    for warning in s["warnings"]:
+        print(f"arfm label: warning: {warning}", file=sys.stderr)
     return 0

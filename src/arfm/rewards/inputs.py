@@ -207,10 +207,17 @@ class ResolvedInputs:
 
 
 def detect_layout(meta: DatasetMeta) -> Layout:
-    """The first layout of :data:`LAYOUTS` whose main camera the dataset has, else the first
-    whose state-only marks a camera-less dataset has, else generic."""
+    """The first layout of :data:`LAYOUTS` whose main camera the dataset has and none but its
+    cameras, else the first whose state-only marks a camera-less dataset has, else generic.
+
+    Every camera must be the layout's: a key name alone is too common to mark a family (an
+    SO-100 set converted with its front view named ``image`` and a ``wrist`` camera is not
+    LIBERO, and LIBERO's conventions would drop its wrist camera and fix its gripper's
+    threshold at 0)."""
+    present = set(cameras(meta))
     for layout in LAYOUTS:
-        if any(k in meta.features for k in layout.camera_main):
+        own = set(layout.camera_main) | set(layout.camera_wrist)
+        if present & set(layout.camera_main) and present <= own:
             return layout
     if not cameras(meta):
         for layout in LAYOUTS:
@@ -232,9 +239,27 @@ def _is_vector(spec: Mapping) -> bool:
     return spec["dtype"] not in ("image", "video", "string", "bool") and len(spec["shape"]) == 1
 
 
+def is_depth_map(spec: Mapping) -> bool:
+    """Whether an image or video feature holds depth, not colour: LeRobot marks it with
+    ``is_depth_map`` in the feature's ``info`` (``video.is_depth_map`` in older datasets, in
+    ``info`` or ``video_info``)."""
+    info = spec.get("info") or {}
+    video_info = spec.get("video_info") or {}
+    return bool(
+        info.get("is_depth_map")
+        or info.get("video.is_depth_map")
+        or video_info.get("video.is_depth_map")
+    )
+
+
 def cameras(meta: DatasetMeta) -> list[str]:
-    """The camera keys (image and video features) in meta/info.json's order."""
-    return [k for k, f in meta.features.items() if f["dtype"] in ("image", "video")]
+    """The colour camera keys (image and video features that are not depth maps) in
+    meta/info.json's order: the reward's similarities compare RGB frames."""
+    return [
+        k
+        for k, f in meta.features.items()
+        if f["dtype"] in ("image", "video") and not is_depth_map(f)
+    ]
 
 
 def vector_keys(meta: DatasetMeta) -> list[str]:
@@ -333,6 +358,11 @@ def _resolve_key(
     dtype = meta.features[requested]["dtype"]
     if camera and dtype not in ("image", "video"):
         raise DatasetError(f"--{option}: key {requested!r} is not a camera (dtype {dtype})")
+    if camera and is_depth_map(meta.features[requested]):
+        raise DatasetError(
+            f"--{option}: key {requested!r} is a depth map; the reward compares colour frames, "
+            f"so give a colour camera: {', '.join(cameras(meta)) or 'the dataset has none'}"
+        )
     if not camera and (
         dtype in ("image", "video", "string") or len(meta.features[requested]["shape"]) != 1
     ):

@@ -143,8 +143,55 @@ def build_summary(
             **scores.ranked,
         },
         **_env_ranking(episodes, scores, collection),
+        "warnings": label_warnings(cfg, inputs, episodes, scores.tasks, suites),
         "config": to_dict(cfg),
     }
+
+
+def label_warnings(
+    cfg: LabelConfig,
+    inputs: ResolvedInputs,
+    episodes: Sequence[EpisodeLabels],
+    tasks: Mapping[int, str],
+    suites: Mapping[int, str] | None,
+) -> list[str]:
+    """What in the labelled data makes the advantages mean less than they seem, each with its
+    fix (``arfm label`` prints them; the summary keeps them).
+
+    - An advantage group of one episode: R* centres the returns-to-go over the group's frames,
+      and G_t rises through an episode (every reward is a cost), so its advantages measure only
+      how near a frame is to the episode's end, and its late frames outweigh the early frames
+      of good episodes of other groups in a batch.
+    - A success column that no episode reaches: every episode is labelled as failed (the
+      failure cost, no similarity credit in its last segment), which demonstrations that did
+      succeed, with a column never written, should not be."""
+    out = []
+    if cfg.group == "task":
+        group_of = {e.episode_index: tasks[e.episode_index] for e in episodes}
+    elif cfg.group == "suite" and suites:
+        group_of = {e.episode_index: suites[e.episode_index] for e in episodes}
+    else:
+        group_of = {e.episode_index: "all" for e in episodes}
+    sizes: dict[str, int] = {}
+    for group in group_of.values():
+        sizes[group] = sizes.get(group, 0) + 1
+    alone = sorted(g for g, n in sizes.items() if n == 1)
+    if alone:
+        shown = ", ".join(repr(g) for g in alone[:5]) + (" ..." if len(alone) > 5 else "")
+        out.append(
+            f"{len(alone)} of {len(sizes)} advantage groups (--group {cfg.group}) hold one "
+            f"episode ({shown}): its advantages only rank its frames by how near they are to "
+            "its end; give the task several episodes, or compare across tasks with "
+            "--group all (or --group suite)"
+        )
+    column = inputs.success not in (None, "collection", "all", "file")
+    if column and episodes and not any(e.success for e in episodes):
+        out.append(
+            f"no episode succeeds by the column {inputs.success}: every episode is labelled as "
+            "failed; if these are successful demonstrations whose column was never set, "
+            "use --success all (or --success_file FILE)"
+        )
+    return out
 
 
 def timing(started: float, n_frames: int) -> dict[str, float]:

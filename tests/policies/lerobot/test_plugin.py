@@ -111,9 +111,9 @@ def test_lerobot_train_trains_on_a_resampled_dataset(camera_dataset, tmp_path):
     assert [int(s) for s, _ in steps] == [1, 2], log[-3000:]
 
 
-def test_plugin_forward_weights_by_arfm(camera_dataset):
+def test_plugin_forward_weights_by_arfm(camera_dataset, tmp_path):
     """The plugin's forward is sum_i w_i L_i with ARFM's weights, from the same losses as the
-    unweighted reduction="none" path (same seed => same noise and time draws)."""
+    unweighted per-sample path (same seed => same noise and time draws)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
@@ -145,7 +145,7 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     )
     batch = pre(torch.utils.data.default_collate([ds[i] for i in (0, 5, 11, 17)]))
     torch.manual_seed(3)
-    per_sample, _ = policy.forward(batch, reduction="none")
+    per_sample = policy.per_sample_loss(batch)
     torch.manual_seed(3)
     loss, logs = policy.forward(batch)
     adv = LabelTable.load(camera_dataset).advantages(batch["index"])
@@ -155,6 +155,49 @@ def test_plugin_forward_weights_by_arfm(camera_dataset):
     assert policy.training and policy._arfm_monitor.seen == 1  # the weighting monitor's row
     with pytest.raises(ValueError, match=r"--policy\.arfm\.labels=DATA_ROOT"):
         ArfmPI0Config(arfm=PluginObjective(method="rwr"))
+    # lerobot-train's --sample_weighting asks for unweighted losses, to weight them itself: a
+    # weighting method refuses (LeRobot's weights would replace ARFM's), fm returns its losses.
+    with pytest.raises(ValueError, match="--sample_weighting"):
+        policy.forward(batch, reduction="none")
+    fm = ArfmPI0Policy(
+        ArfmPI0Config(**{**config.__dict__, "arfm": PluginObjective(tiny=True, method="fm")})
+    )
+    torch.manual_seed(3)
+    fm_losses, _ = fm.forward(batch, reduction="none")
+    torch.manual_seed(3)
+    torch.testing.assert_close(fm_losses, fm.per_sample_loss(batch))
+    assert fm_losses.shape == (4,)
+    # The dataset lerobot-train reads, as make_policy records it on the config, is the labels'
+    # (the run above), or the weighted forward refuses: here a resampled copy of it.
+    from arfm.data.resample import ResampleConfig, resample_dataset
+
+    copy = tmp_path / "adv"
+    resample_dataset(camera_dataset, copy, ResampleConfig(scale=1.0), progress=False)
+    stale = ArfmPI0Policy(config)
+    stale.config._runtime_dataset_meta = dataset_metadata(copy)
+    with pytest.raises(ValueError, match="another dataset than the one lerobot-train reads"):
+        stale.forward(batch)
+
+
+def test_plugin_refuses_labels_of_another_dataset(camera_dataset, tmp_path):
+    """Labels are looked up by frame index, so labels of the source of a resampled copy would
+    give the copy's frames other frames' advantages: refused, by the recorded fingerprint."""
+    import shutil
+
+    from arfm.data.labels import LabelTable
+    from arfm.data.resample import ResampleConfig, resample_dataset
+    from arfm.policies.lerobot.plugin.modeling_arfm import check_labels_match
+
+    copy = tmp_path / "adv"
+    resample_dataset(camera_dataset, copy, ResampleConfig(scale=1.0), progress=False)
+    source = LabelTable.load(camera_dataset)
+    with pytest.raises(ValueError, match=rf"--policy\.arfm\.labels={copy}"):
+        check_labels_match(source, str(camera_dataset), str(copy))
+    check_labels_match(LabelTable.load(copy), str(copy), str(copy))
+    # The same data in another folder: its labels hold.
+    moved = shutil.copytree(camera_dataset, tmp_path / "moved")
+    check_labels_match(source, str(camera_dataset), str(moved))
+    check_labels_match(source, str(camera_dataset), None)  # no metadata from lerobot-train
 
 
 def test_lam_auto_state_is_saved_with_the_weights_and_optional_on_load(camera_dataset, tmp_path):

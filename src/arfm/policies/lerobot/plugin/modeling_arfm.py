@@ -5,8 +5,13 @@
     loss       = weighted_loss(per_sample, w)               (the scalar lerobot-train backprops)
 
 Noise and time are drawn by the model's own ``sample_noise`` / ``sample_time`` as in LeRobot's
-``forward``. ``forward(batch, reduction="none")`` returns the unweighted per-sample losses (what
-LeRobot's sample-weighting hook expects), so the plugin composes with it too.
+``forward``. ``forward(batch, reduction="none")`` is what lerobot-train calls under its own
+``--sample_weighting``, which then weights the losses itself: the plugin returns them unweighted
+for ``method=fm`` and refuses for a method that weights (LeRobot's weights would replace ARFM's).
+
+The labels are checked against the dataset lerobot-train reads (the metadata LeRobot's
+``make_policy`` leaves on the config): labels of another dataset, e.g. of the source of an
+``arfm resample`` copy, would give frames another frame's advantage.
 
 With ``--policy.arfm.solver.lam=auto`` (the default) the running statistics behind lambda
 (:mod:`arfm.core.lam_auto`) are buffers of ``model.arfm_lam_state``: lerobot-train saves them in
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+from pathlib import Path
 
 import torch
 from lerobot.policies.pi0.modeling_pi0 import PI0Policy
@@ -71,7 +77,9 @@ class _ArfmForward:
         if self._arfm_labels is None and self._arfm_objective.needs_advantages:
             from arfm.data.labels import LabelTable
 
-            self._arfm_labels = LabelTable.load(self.config.arfm.labels)
+            labels = LabelTable.load(self.config.arfm.labels)
+            check_labels_match(labels, self.config.arfm.labels, _trained_root(self.config))
+            self._arfm_labels = labels
         return self._arfm_objective, self._arfm_labels
 
     def per_sample_loss(self, batch: dict) -> torch.Tensor:
@@ -87,9 +95,17 @@ class _ArfmForward:
         return masked_mean(elem.float(), mask)
 
     def forward(self, batch: dict, reduction: str = "mean"):
-        per_sample = self.per_sample_loss(batch)
         if reduction == "none":
+            if self._arfm_objective.needs_advantages:
+                raise ValueError(
+                    f"--policy.arfm.method={self.config.arfm.method} weights each sample's loss, "
+                    "and lerobot-train's --sample_weighting would replace those weights with its "
+                    "own: drop --sample_weighting, or train with --policy.arfm.method=fm to use "
+                    "LeRobot's weighting alone"
+                )
+            per_sample = self.per_sample_loss(batch)
             return per_sample, {"loss": per_sample.detach().mean().item()}
+        per_sample = self.per_sample_loss(batch)
         objective, labels = self._objective()
         advantages = labels.advantages(batch["index"]) if labels is not None else None
         weights, stats = objective.weights(per_sample.detach(), advantages)
@@ -120,6 +136,31 @@ class _ArfmForward:
                     "arfm: training steps %d-%d: %s",
                     episode.first_step, episode.last_step, episode.message,
                 )  # fmt: skip
+
+
+def _trained_root(config) -> str | None:
+    """The root of the dataset lerobot-train trains on, where ``make_policy`` recorded it."""
+    meta = getattr(config, "_runtime_dataset_meta", None)
+    root = getattr(meta, "root", None)
+    return None if root is None else str(root)
+
+
+def check_labels_match(labels, labels_root: str, dataset_root: str | None) -> None:
+    """Raise ValueError unless ``labels`` (of ``labels_root``) were made for the dataset at
+    ``dataset_root``, by the content fingerprint they record (None: nothing to check against)."""
+    if dataset_root is None:
+        return
+    from arfm.data.labels import dataset_fingerprint
+
+    if Path(dataset_root).resolve() == Path(labels_root).resolve():
+        return  # LabelTable.load has checked them against this folder
+    if labels.metadata.get("fingerprint") != dataset_fingerprint(dataset_root):
+        raise ValueError(
+            f"--policy.arfm.labels={labels_root} holds the labels of another dataset than the "
+            f"one lerobot-train reads ({dataset_root}): their frame indices would look up other "
+            f"frames' advantages. Pass --policy.arfm.labels={dataset_root} (labelled with "
+            f"`arfm label --dataset {dataset_root}`; an `arfm resample` copy holds its own)"
+        )
 
 
 class ArfmPI0Policy(_ArfmForward, PI0Policy):
