@@ -102,23 +102,35 @@ def test_arfm_steps_on_a_lerobot_policy_and_lerobots_loaders_read_its_checkpoint
 
 
 @pytest.mark.slow
-def test_resume_is_exact(camera_dataset, tmp_path):
-    """2 steps, then resumed to 4, equal 4 straight steps. (LeRobot's preset fits the schedule
+@pytest.mark.parametrize("extra", [(), ("--lerobot.dtype", "bfloat16", "--optim.ema_decay", "0.9")])
+def test_resume_is_exact(camera_dataset, tmp_path, extra):
+    """2 steps, then resumed to 4, equal 4 straight steps: the weights evaluated with, the raw
+    weights of a run with an EMA, and every logged loss. (LeRobot's preset fits the schedule
     to the run's first length, so a run lengthened on resume keeps its schedule: the schedule
-    here is arfm's, the same whatever --steps.)"""
-    fixed = ("--lerobot.optimizer_preset", "false")
+    here is arfm's, the same whatever --steps.) In bfloat16 the EMA is kept in float32, which
+    the checkpoint stores beside the rounded weights."""
+    fixed = ("--lerobot.optimizer_preset", "false", *extra)
     assert train(camera_dataset, tmp_path / "straight", "pi0", 4, *fixed) == 0
     assert train(camera_dataset, tmp_path / "split", "pi0", 2, *fixed) == 0
     assert train(camera_dataset, tmp_path / "split", "pi0", 4, *fixed, resume=True) == 0
     from safetensors.torch import load_file
 
-    from arfm.train.checkpoint import checkpoint_at
+    from arfm.train.checkpoint import EMA_FLOAT32, TRAINING_WEIGHTS, checkpoint_at
 
-    a = load_file(checkpoint_at(tmp_path / "straight", 4) / "model.safetensors")
-    b = load_file(checkpoint_at(tmp_path / "split", 4) / "model.safetensors")
-    for key, value in a.items():
-        torch.testing.assert_close(b[key], value, rtol=0, atol=0)
-    assert [r["step"] for r in log_rows(tmp_path / "split")] == [1, 2, 3, 4]
+    files = ["model.safetensors"]
+    if extra:
+        files += [f"../training_state/{TRAINING_WEIGHTS}", f"../training_state/{EMA_FLOAT32}"]
+    for name in files:
+        a = load_file(checkpoint_at(tmp_path / "straight", 4) / name)
+        b = load_file(checkpoint_at(tmp_path / "split", 4) / name)
+        assert a.keys() == b.keys()
+        for key, value in a.items():
+            torch.testing.assert_close(b[key], value, rtol=0, atol=0)
+    rows = log_rows(tmp_path / "split")
+    assert [r["step"] for r in rows] == [1, 2, 3, 4]
+    assert [r["train/loss"] for r in rows] == [
+        r["train/loss"] for r in log_rows(tmp_path / "straight")
+    ]
 
 
 def test_options_override_lerobots_preset_and_bad_combinations_fail(camera_dataset, tmp_path):

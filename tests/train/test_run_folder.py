@@ -122,6 +122,25 @@ def test_a_resumed_run_keeps_the_thread_count_it_started_with(labelled_dataset, 
         torch.set_num_threads(before)
 
 
+def test_resume_with_another_number_of_processes_is_refused(labelled_dataset, tmp_path):
+    import torch
+
+    from arfm.train.checkpoint import TRAINING_STATE, checkpoint_at
+
+    out = tmp_path / "run"
+    cfg = tiny_config(labelled_dataset, out, method="fm", steps=2)
+    Trainer(cfg, progress=False).fit()
+    path = checkpoint_at(out, 2).parent / "training_state" / TRAINING_STATE
+    state = torch.load(path, weights_only=True)
+    assert state["processes"] == 1  # what this run had
+    state["processes"] = 2  # as a run launched on two GPUs records it
+    torch.save(state, path)
+    longer = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=3))
+    with pytest.raises(TrainingError, match=r"trained with 2 process\(es\), this one has 1"):
+        Trainer(longer, resume=True, progress=False)
+    assert checkpoint_at(out, 2).is_dir()  # the refused resume leaves the run as it was
+
+
 def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path, monkeypatch):
     from arfm.policies.pi0_mini import Pi0Mini
     from arfm.policies.protocol import FlowLoss

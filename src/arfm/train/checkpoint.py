@@ -70,6 +70,9 @@ TRAINING_STEP = "training_step.json"
 CONFIG_FILE = "train_config.json"
 TRAINING_STATE = "training_state.pt"
 TRAINING_WEIGHTS = "training_weights.safetensors"
+EMA_FLOAT32 = "ema_float32.safetensors"
+"""The EMA of a 16-bit model's weights at the precision it is kept in (the pretrained folder
+holds it rounded to the weights' dtype); written only for such a model."""
 WEIGHTS = "model.safetensors"
 # The earlier layout.
 OLD_PREFIX = "step_"
@@ -128,6 +131,7 @@ def save_checkpoint(
     objective_state: dict[str, torch.Tensor] | None = None,
     dataset_fingerprint: str | None = None,
     threads: int | None = None,
+    processes: int | None = None,
 ) -> Path:
     """Write OUT/checkpoints/<step> atomically and point ``last`` at it; returns its folder.
 
@@ -146,7 +150,7 @@ def save_checkpoint(
     try:
         _write_checkpoint(
             tmp, step, policy, config, optimizer, ema_state, objective_state,
-            dataset_fingerprint, threads,
+            dataset_fingerprint, threads, processes,
         )  # fmt: skip
     except BaseException as err:
         from safetensors import SafetensorError
@@ -167,8 +171,9 @@ def save_checkpoint(
 
 
 def _write_checkpoint(
-    tmp, step, policy, config, optimizer, ema_state, objective_state, dataset_fingerprint, threads
-) -> None:
+    tmp, step, policy, config, optimizer, ema_state, objective_state, dataset_fingerprint, threads,
+    processes,
+) -> None:  # fmt: skip
     from safetensors.torch import save_model
 
     state_dir = tmp / STATE_DIR
@@ -179,12 +184,20 @@ def _write_checkpoint(
         save_model(policy, str(state_dir / TRAINING_WEIGHTS))
         with _holding(policy, ema_state):
             policy.save_pretrained(tmp / PRETRAINED)
+        own = policy.state_dict()
+        wider = {k: v.detach().cpu() for k, v in ema_state.items() if v.dtype != own[k].dtype}
+        if wider:
+            from safetensors.torch import save_file
+
+            save_file(wider, str(state_dir / EMA_FLOAT32))
     save_config(tmp / PRETRAINED / CONFIG_FILE, config)
     extra = {} if objective_state is None else {"objective": objective_state}
     if dataset_fingerprint is not None:  # lets a moved copy of the dataset resume the run
         extra["dataset_fingerprint"] = dataset_fingerprint
     if threads is not None:  # a resumed run computes with the same thread count
         extra["threads"] = threads
+    if processes is not None:  # and with the same number of processes (ResumePoint)
+        extra["processes"] = processes
     torch.save(
         {
             "step": step,
@@ -373,6 +386,16 @@ def load_policy(
     return policy.to(device).eval(), _run_config(ckpt / CONFIG_FILE)
 
 
+def load_float32_ema(ckpt: Path) -> dict[str, torch.Tensor]:
+    """The EMA averages a checkpoint keeps wider than its weights (empty: none)."""
+    path = _state_dir(ckpt) / EMA_FLOAT32
+    if not path.is_file():
+        return {}
+    from safetensors.torch import load_file
+
+    return load_file(str(path))
+
+
 def load_training_weights(policy: torch.nn.Module, ckpt: Path) -> None:
     """Load the raw weights of a run that keeps an EMA into ``policy`` (in place)."""
     path = _state_dir(ckpt) / TRAINING_WEIGHTS
@@ -405,15 +428,17 @@ def load_training_state(ckpt: Path) -> dict:
             f"{path} is missing: {ckpt} holds weights only (it can be evaluated or fine-tuned "
             "from, not resumed)"
         )
+    # On the CPU: every process of a run on several GPUs reads the state rank 0 saved, whose
+    # tensors name cuda:0, and the optimiser moves its moments to each parameter's device.
     try:
-        return torch.load(path, weights_only=True)
+        return torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:
         if "numpy" not in str(err):
             raise ValueError(f"{path} cannot be read safely: {err}") from err
     # Written before the RNG state was stored as a tensor: allow numpy arrays, nothing else.
     with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
         try:
-            return torch.load(path, weights_only=True)
+            return torch.load(path, weights_only=True, map_location="cpu")
         except Exception as err:
             raise ValueError(f"{path} cannot be read safely: {err}") from err
 

@@ -112,6 +112,8 @@ class Trainer:
 
         self.dataset_fingerprint = dataset_fingerprint(config.data.dataset)
         self._setup_accelerator()  # first, so that each process builds its policy on its device
+        if point is not None:
+            point.check_processes(self.world, self.out)
         policy = self._build_policy(point)
         self._setup_labels(policy)
         self._setup_objective()
@@ -366,6 +368,7 @@ class Trainer:
         path = ckpt_io.save_checkpoint(
             self.out, step, model, self.config, self.optimizer, ema, objective,
             dataset_fingerprint=self.dataset_fingerprint, threads=self.threads,
+            processes=self.world,
         )  # fmt: skip
         self.saved_step = step
         return path

@@ -40,11 +40,15 @@ class EMA:
     average follows the weights closely instead of dragging the random initialisation along for
     1 / (1 - decay) steps, so that the EMA of a short run (or an early checkpoint of a long one)
     is not worse than its raw weights; from n = 9 / (1 - decay) - 10 on it is the plain EMA.
+
+    The average of a bfloat16 or float16 weight is kept in float32: a step of (1 - decay) times
+    a small change is below half a unit in the last place of a 16-bit float, so an average in
+    the weights' own precision would round every update away and stay near the early weights.
     """
 
     def __init__(self, model: torch.nn.Module, decay: float):
         self.decay = decay
-        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        self.shadow = {k: _averaged(v) for k, v in model.state_dict().items()}
 
     def decay_at(self, n: int) -> float:
         """The decay of update n (1-based)."""
@@ -56,7 +60,8 @@ class EMA:
         d = self.decay_at(n)
         for k, v in model.state_dict().items():
             if v.is_floating_point():
-                self.shadow[k].lerp_(v.detach(), 1 - d)
+                average = self.shadow[k]
+                average.lerp_(v.detach().to(average.dtype), 1 - d)
             else:
                 self.shadow[k].copy_(v)
 
@@ -66,3 +71,10 @@ class EMA:
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         for k, v in state.items():
             self.shadow[k].copy_(v)
+
+
+def _averaged(weight: torch.Tensor) -> torch.Tensor:
+    """The EMA's copy of a weight: float32 for a 16-bit float weight, else its own dtype."""
+    if weight.dtype in (torch.bfloat16, torch.float16):
+        return weight.detach().to(torch.float32, copy=True)
+    return weight.detach().clone()

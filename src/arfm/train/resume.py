@@ -40,6 +40,20 @@ class ResumePoint:
         """The thread count the run started with (a resumed run keeps it)."""
         return self.state.get("threads")
 
+    def check_processes(self, processes: int, out: Path) -> None:
+        """Refuse to go on with another number of processes than the run's: the global batch
+        (processes x batch size) and each step's place in the data stream depend on it, so the
+        run would skip or repeat data and take other steps. A checkpoint without the record
+        (one process, or an older arfm) is not checked."""
+        recorded = self.state.get("processes")
+        if recorded is not None and int(recorded) != processes:
+            raise TrainingError(
+                f"--resume: the run in {out} trained with {recorded} process(es), this one has "
+                f"{processes}: its global batch and its place in the data depend on that. Resume "
+                f"with {recorded} (accelerate launch --num_processes {recorded}), or start a new "
+                "run in another --out"
+            )
+
 
 def refuse_existing_run(out: Path) -> None:
     """A fresh run into ``out`` is refused when ``out`` holds a run's checkpoints already."""
@@ -151,6 +165,7 @@ def restore_state(
     model.load_weights(point.checkpoint)  # the pretrained folder's: the EMA when the run keeps one
     if ema is not None:
         ema.load_state_dict(model.state_dict())
+        ema.load_state_dict(ckpt_io.load_float32_ema(point.checkpoint))  # a 16-bit model's
         ckpt_io.load_training_weights(model, point.checkpoint)
     optimizer.load_state_dict(point.state["optimizer"])
     if objective_state is not None:
