@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import pytest
+
 from arfm.bench.stages import PipelineConfig, train_config
 from arfm.train.presets import get_preset
 
@@ -250,3 +252,36 @@ def test_a_collection_of_other_settings_is_refused_not_reused(tmp_path, monkeypa
     with pytest.raises(ValueError, match=r"seed 1 \(asked: 0\)"):
         demo.run_demo(PipelineConfig(**{**vars(cfg), "out": str(tmp_path / "demo")}))
     assert sorted(p.name for p in (tmp_path / "demo").iterdir()) == ["data"]
+
+
+@pytest.mark.sim
+def test_a_pixels_run_is_evaluated_at_its_policys_camera_size(ci_bench_out):
+    """The bench renders a pixels policy's cameras at its own size (32 px here; the runner's
+    default is 64, which this policy refuses), records it, and a state policy's evaluation keeps
+    the runner's default."""
+    import dataclasses
+    import json
+
+    from arfm.bench import stages
+    from arfm.bench.config import BenchConfig
+    from arfm.bench.protocols import pipeline_config
+    from arfm.eval.config import RunnerConfig
+
+    out = ci_bench_out("pixels")
+    cfg = BenchConfig(protocol="multitask", preset="ci", seeds=(0,), out=str(out), progress=False)
+    pixels = (("policy.obs_mode", "pixels"), ("policy.image_size", 32), ("policy.patch_size", 8))
+    dc = dataclasses.replace(pipeline_config(cfg, "tiny", 0), train=pixels, noise=(0.0,))
+    run = out / "runs" / "tiny" / "fm" / "seed0"
+    assert stages.stage_train(dc, out / "data" / "tiny", "fm", run)
+    assert stages.policy_image_size(run) == 32 and RunnerConfig().image_size == 64
+    path = out / "eval" / "tiny" / "fm" / "seed0" / "noise0.json"
+    result = stages.evaluate_run(dc, run, {0.0: path})["0"]
+    assert result["eval/n_episodes"] > 0
+    assert json.loads(path.read_text())["config"]["image_size"] == 32
+    # A reused evaluation must have been rendered at that size.
+    recorded = json.loads(path.read_text())
+    recorded["config"]["image_size"] = 64
+    path.write_text(json.dumps(recorded))
+    with pytest.raises(ValueError, match="image_size 64 there, 32 now"):
+        stages.evaluate_run(dc, run, {0.0: path})
+    assert stages.policy_image_size(out / "runs" / "none") is None  # not trained yet

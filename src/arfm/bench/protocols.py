@@ -245,7 +245,7 @@ def copy_items(
     if run is None or all(i["done"] for i in items):
         return
     digest = scores.digest(run)
-    config = stages.runner_config(cfg)
+    config = stages.runner_config(cfg, stages.policy_image_size(run))
     for item, sigma in zip(items, noise, strict=True):
         if not item["done"]:
             found = scores.find(digest, cfg.seed, dataclasses.replace(config, noise_std=sigma))

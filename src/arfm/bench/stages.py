@@ -407,7 +407,7 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     from arfm.eval.learned import load_adapter
     from arfm.eval.runner import Runner
 
-    config = runner_config(cfg)
+    config = runner_config(cfg, policy_image_size(run))
     found = {s: read_result(p) for s, p in paths.items() if p.is_file()}
     for sigma, result in found.items():
         check_evaluation(paths[sigma], result, config)
@@ -439,7 +439,7 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
     return {f"{s:g}": found[s] for s in paths}
 
 
-EVAL_SETTINGS = ("suite", "episodes_per_task", "n_action_steps", "max_steps", "seed")
+EVAL_SETTINGS = ("suite", "episodes_per_task", "n_action_steps", "max_steps", "seed", "image_size")
 """The settings an existing evaluation JSON must share with the run that would reuse it."""
 
 
@@ -459,13 +459,32 @@ def check_evaluation(path: Path, result: dict, config) -> None:
         )
 
 
-def runner_config(cfg: PipelineConfig):
-    """The evaluation settings: the runner's seed-0 states whatever the training seed."""
+def policy_image_size(run: Path) -> int | None:
+    """The camera size the policy of ``run`` reads: a pixels-mode policy's, from its last
+    checkpoint's configuration; None for a state-mode policy, or a run with no checkpoint yet."""
+    from arfm.train.checkpoint import CONFIG_FILE, load_config, resolve_checkpoint
+
+    try:
+        path = resolve_checkpoint(run) / CONFIG_FILE
+    except (FileNotFoundError, ValueError):
+        return None
+    if not path.is_file():
+        return None
+    policy = load_config(path).policy
+    return policy.image_size if policy.obs_mode == "pixels" else None
+
+
+def runner_config(cfg: PipelineConfig, image_size: int | None = None):
+    """The evaluation settings: the runner's seed-0 states whatever the training seed, its
+    cameras rendered at ``image_size`` (a pixels policy's, :func:`policy_image_size`; None: the
+    runner's default, which a state policy does not look at)."""
     from arfm.envs.suites import resolve_tasks
     from arfm.eval.runner import RunnerConfig
 
     n_tasks = len(resolve_tasks(cfg.suite, cfg.tasks or None))
+    sized = {} if image_size is None else {"image_size": image_size}
     config = RunnerConfig(
+        **sized,
         suite=cfg.suite,
         tasks=cfg.tasks or None,
         episodes_per_task=cfg.eval_episodes_per_task,
