@@ -25,15 +25,17 @@ class LiberoOptions:
     noise: tuple[float, ...] = (0.0,)
     """Action-noise sigmas, comma-separated, one evaluation each."""
     episodes_per_task: int = 50
-    """Episodes per task."""
+    """Episodes per task, at most 50: episode e starts from LIBERO's initial state e of its task."""
     seed: int = 1000
-    """First seed of the initial states."""
+    """Episode e is reset with seed + e (the simulator and its action-noise stream); the policy's sampling noise is seeded with it too."""
     n_envs: int = 1
     """Environments run in parallel."""
+    n_action_steps: int | None = None
+    """Actions executed per predicted chunk before the policy is asked again (none: the checkpoint's)."""
     device: str = "auto"
     """Torch device of the policy (auto: cuda when there is one, else cpu)."""
     out: str = "runs/libero"
-    """Folder for one JSON per sigma."""
+    """Folder for one JSON per sigma (SUITE-noiseSIGMA.json); a sigma whose file holds this evaluation is not run again."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,24 +48,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from arfm.eval.libero import LiberoUnavailable, check_libero, evaluate_libero
+    from arfm.eval import libero
     from arfm.eval.loaders import torch_device
     from arfm.io import check_writable
     from arfm.locks import OutputBusyError, OutputLock
+    from arfm.train.checkpoint import resolve_checkpoint
 
     try:
         opts = cfg_io.build(LiberoOptions, args)
-        check_libero()
+        libero.check_libero()
         device = torch_device(opts.device)
+        checkpoint = str(resolve_checkpoint(opts.checkpoint))
+        wanted = libero.settings(
+            opts.suite, opts.episodes_per_task, opts.seed, opts.n_envs, opts.n_action_steps
+        )
         check_writable(opts.out, "the evaluation JSONs")
         with OutputLock(opts.out, "arfm libero"):
             for sigma in opts.noise:
                 out = Path(opts.out) / f"{opts.suite}-noise{sigma:g}.json"
-                r = evaluate_libero(opts.checkpoint, opts.suite, opts.episodes_per_task, sigma,
-                                    opts.seed, opts.n_envs, device, out)  # fmt: skip
+                if libero.check_reusable(out, checkpoint, wanted):
+                    print(f"sigma {sigma:g}: {out} holds this evaluation already")
+                    continue
+                r = libero.evaluate_libero(
+                    checkpoint, opts.suite, opts.episodes_per_task, sigma, opts.seed,
+                    opts.n_envs, device, out, opts.n_action_steps,
+                )  # fmt: skip
                 lo, hi = r["eval/sr_ci95"]
                 print(f"sigma {sigma:g}: SR {r['eval/sr']:.3f} [{lo:.3f}, {hi:.3f}] -> {out}")
-    except (LiberoUnavailable, ValueError, FileNotFoundError, OutputBusyError) as err:
+    except (libero.LiberoUnavailable, ValueError, FileNotFoundError, OutputBusyError) as err:
         print(f"arfm libero: error: {err}", file=sys.stderr)
         return 2
     return 0
