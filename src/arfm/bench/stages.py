@@ -465,12 +465,9 @@ def policy_image_size(run: Path) -> int | None:
     from arfm.train.checkpoint import CONFIG_FILE, load_config, resolve_checkpoint
 
     try:
-        path = resolve_checkpoint(run) / CONFIG_FILE
-    except (FileNotFoundError, ValueError):
+        policy = load_config(resolve_checkpoint(run) / CONFIG_FILE).policy
+    except (FileNotFoundError, ValueError):  # no checkpoint yet, or no arfm configuration
         return None
-    if not path.is_file():
-        return None
-    policy = load_config(path).policy
     return policy.image_size if policy.obs_mode == "pixels" else None
 
 
