@@ -109,6 +109,18 @@ def test_invalid_values_are_refused_at_construction(capsys):
     assert "--preset: 'huge' is not one of tiny, demo, bench" in capsys.readouterr().err
 
 
+def test_a_conditioned_baseline_is_refused_with_advantage_sampling():
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    for method, fitted in (("recap", "indicator thresholds"), ("reinbot", "return normalisation")):
+        argv = ["--preset", "tiny", "--method", method, "--data.sampling", "advantage"]
+        with pytest.raises(ValueError, match=f"fits its .*{fitted}.*--data.sampling uniform"):
+            build_config(parser.parse_args(argv))
+        assert build_config(parser.parse_args(argv[:4])).objective.method == method
+    fm = build_config(parser.parse_args(["--preset", "tiny", "--method", "fm", *argv[4:]]))
+    assert fm.data.sampling == "advantage"
+
+
 def test_flat_objective_fields_are_refused_by_name_in_a_file_and_on_the_command_line(capsys):
     saved = cfg_io.to_dict(TrainConfig())
     saved["objective"].update(rwr_beta=0.25)

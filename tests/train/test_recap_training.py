@@ -38,3 +38,29 @@ def test_the_thresholds_come_from_the_training_selections_advantages(labelled_da
     expected = task_thresholds(adv, trainer.store.task_index, model.recap.positive_share)
     assert model.thresholds == expected and len(expected) >= 2
     trainer.fit()
+
+
+def test_the_dropout_comes_from_the_steps_generator_not_the_global_one(labelled_dataset, tmp_path):
+    """The loop draws each sample's dropout with the step's noise (the same draws whatever the
+    global random state, as on another process or after a resume), and the codes follow it."""
+    from arfm.policies.recap import DROPOUT_DRAW, DROPPED
+
+    def draws(out, step, global_seed):
+        trainer = Trainer(tiny_config(labelled_dataset, out, method="recap", steps=2),
+                          progress=False)  # fmt: skip
+        torch.manual_seed(global_seed)
+        batch, _, _ = trainer.make_batch(step)
+        return trainer, batch
+
+    trainer, batch = draws(tmp_path / "a", 3, 0)
+    _, same = draws(tmp_path / "b", 3, 12345)
+    _, other = draws(tmp_path / "c", 4, 0)
+    u = batch[DROPOUT_DRAW]
+    assert u.shape == (trainer.config.data.batch_size,)
+    assert 0 <= float(u.min()) and float(u.max()) < 1
+    assert torch.equal(u, same[DROPOUT_DRAW]) and not torch.equal(u, other[DROPOUT_DRAW])
+    model = trainer.accelerator.unwrap_model(trainer.policy)
+    for column in trainer.label_columns:
+        batch[column] = trainer.labels.lookup(batch["index"], column)
+    codes = model.indicator_codes(batch)
+    assert torch.equal(codes == DROPPED, u.cpu() < model.recap.dropout)

@@ -12,7 +12,8 @@ so that every frame of a batch is a good one and the batch stays whole. The arms
                  fm_adv, arfm_adv: the registry's sampler methods, episode unit, T chosen from
                  the data for the target effective share (both places at once for arfm_adv)
     conditioning recap: the RECAP-style baseline, the advantage as an input (an improvement
-                 indicator with classifier-free guidance) on uniform batches
+                 indicator, 1 at inference; guidance w = 1, the conditional model) on uniform
+                 batches
     noise        sigma in {0, 0.2}
     suite        the bench preset's first suite
 

@@ -141,7 +141,8 @@ METHODS: dict[str, MethodSpec] = {
             "recap",
             "a RECAP-style baseline (pi*0.6): the actions conditioned on an improvement indicator "
             "1[R* > eps_task] (the top 30% of each task's frames), dropped at random in training, "
-            "1 at inference with classifier-free guidance; uniform weights",
+            "1 at inference (classifier-free guidance with --objective.recap.guidance w; the default "
+            "w = 1 is the conditional model); uniform weights",
             _fm("recap"),
             policy="recap",
             lerobot=False,

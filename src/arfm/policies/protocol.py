@@ -26,7 +26,11 @@ and passes the column's mean and std over the training selection to ``normalizer
 with the dataset's feature statistics. Policies without the attribute need no labels. A policy
 that needs more of its label columns than their mean and std (RECAP's per-task thresholds) defines
 ``fit_labels(columns, task_index)``, which the loop calls once with each column and the task index
-of every frame of the training selection ([N] each).
+of every frame of the training selection ([N] each). A policy whose loss draws random numbers of
+its own (RECAP's indicator dropout) names them in a class attribute ``sample_draws`` (keys): the
+loop puts a uniform [0, 1) draw [B] under each key into the batch, drawn for the global batch
+from the step's generator after the noise, times and augmentation, so that the draws, like
+those, are the same whatever the number of processes and on resume.
 
 ``config.json`` of ``save_pretrained`` names the policy's type under ``policy`` (``pi0_mini``,
 ``reinbot``); :func:`arfm.train.policy.load_pretrained` dispatches on it.

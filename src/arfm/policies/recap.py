@@ -40,6 +40,9 @@ from arfm.policies.settings import Pi0MiniConfig, RecapConfig
 #: The label column the indicator is computed from, and the observation key of its code.
 ADVANTAGE_KEY = "advantage"
 INDICATOR_KEY = "recap.indicator"
+DROPOUT_DRAW = "recap.dropout_draw"
+"""The batch key of the uniform draws [B] that decide each sample's dropout (the training loop's,
+from the step's generator: arfm.policies.protocol)."""
 NEGATIVE, POSITIVE, DROPPED = 0, 1, 2
 
 
@@ -62,6 +65,7 @@ class RecapPi0Mini(Pi0Mini):
 
     name = "recap"
     label_columns = (ADVANTAGE_KEY,)
+    sample_draws = (DROPOUT_DRAW,)
 
     def __init__(self, config: Pi0MiniConfig, recap: RecapConfig | None = None):
         super().__init__(config)
@@ -78,7 +82,8 @@ class RecapPi0Mini(Pi0Mini):
 
     def indicator_codes(self, batch: dict, generator: torch.Generator | None = None):
         """Each training sample's code [B]: 1 where its advantage exceeds its task's threshold,
-        else 0, replaced by 2 (dropped) with probability ``recap.dropout``."""
+        else 0, replaced by 2 (dropped) where its uniform draw is below ``recap.dropout``: the
+        training loop's ``batch[DROPOUT_DRAW]``, else one drawn from ``generator``."""
         if self.thresholds is None:
             raise RuntimeError(
                 "RecapPi0Mini.fit_labels was not called: the indicator's thresholds come from the "
@@ -91,7 +96,10 @@ class RecapPi0Mini(Pi0Mini):
         eps = torch.tensor([self.thresholds[t] for t in task.tolist()], dtype=torch.float64)
         advantage = torch.as_tensor(batch[ADVANTAGE_KEY]).double().cpu()
         codes = (advantage > eps).long()
-        dropped = torch.rand(codes.shape, generator=generator) < self.recap.dropout
+        draw = batch.get(DROPOUT_DRAW)
+        if draw is None:  # called outside the training loop
+            draw = torch.rand(codes.shape, generator=generator)
+        dropped = torch.as_tensor(draw).cpu() < self.recap.dropout
         return torch.where(dropped, torch.full_like(codes, DROPPED), codes)
 
     def embed_prefix(self, obs: dict) -> tuple[torch.Tensor, torch.Tensor]:

@@ -171,6 +171,10 @@ class RunConfig:
             raise ValueError(f"run.threads must be >= 1, got {self.threads}")
 
 
+_FITTED = {"recap": "per-task indicator thresholds", "reinbot": "return normalisation"}
+"""What a conditioned baseline fits on the training selection before it trains."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """A whole training run."""
@@ -201,6 +205,13 @@ class TrainConfig:
                 f"--method {spec.name} trains on the profiles {','.join(spec.profiles)}; "
                 f"--data.profiles {','.join(self.data.profiles)} contradicts it (use --method fm "
                 "with --data.profiles for another selection)"
+            )
+        if spec.policy in ("recap", "reinbot") and self.data.sampling == "advantage":
+            raise ValueError(
+                f"--method {spec.name} takes the quality signal as its input and fits its "
+                f"{_FITTED[spec.policy]} on the training frames drawn uniformly: --data.sampling "
+                "advantage would train it on another distribution than the one it fitted (use "
+                "--data.sampling uniform, the default)"
             )
         if self.lerobot.kind and not spec.lerobot:
             raise ValueError(

@@ -158,6 +158,7 @@ class Trainer:
         """The label table, with the columns the objective and the policy read."""
         self.pc = policy.config
         self.label_columns = tuple(getattr(policy, "label_columns", ()))
+        self.sample_draws = tuple(getattr(policy, "sample_draws", ()))
         self.labels = build.check_inputs(self.config, self.label_columns)
 
     def _setup_objective(self) -> None:
@@ -219,6 +220,8 @@ class Trainer:
             for cam in self.store.camera_keys:
                 img = batch[cam].to(device).float() / 255.0
                 batch[cam] = augment(img, factors) if factors is not None else img
+        for key in self.sample_draws:  # the policy's own random numbers (protocol.py)
+            batch[key] = torch.rand(total, generator=g)[mine]
         for k, v in batch.items():
             if isinstance(v, torch.Tensor):
                 batch[k] = v.to(device)
