@@ -35,6 +35,29 @@ def test_pool_seeds_averages_each_seed_over_its_results():
     assert (cell.successes, cell.n, cell.seed_srs) == (4, 8, (0.25, 0.75))
 
 
+def test_the_average_columns_spread_pairs_each_seed_with_itself():
+    # Column y lists its seeds the other way round: seed 0 averages 0.2 and 0.4, and so does
+    # seed 1, so the seeds do not differ (lined up by place they would: 0.2 and 0.4).
+    a = Cell(6, 20, (0.2, 0.4), (0, 1))
+    b = Cell(6, 20, (0.2, 0.4), (1, 0))
+    row = grid_table({"fm": {"x": a, "y": b}}, ["x", "y"], average="average").splitlines()[-1]
+    assert row.endswith("| 30.0 [18.1, 45.4] ±0.0 |")
+    same = {"fm": {"x": a, "y": Cell(6, 20, (0.2, 0.4), (0, 1))}}
+    row = grid_table(same, ["x", "y"], average="average").splitlines()[-1]
+    assert row.endswith("| 30.0 [18.1, 45.4] ±14.1 |")
+    other = {"fm": {"x": a, "y": Cell(6, 20, (0.2, 0.4), (0, 2))}}  # other seeds: no spread
+    row = grid_table(other, ["x", "y"], average="average").splitlines()[-1]
+    assert row.endswith("| 30.0 [18.1, 45.4] |")
+    assert pool_seeds([[_result({"t": [True]})]], seeds=[3]).seeds == (3,)
+
+
+def test_a_result_without_episodes_is_refused(tmp_path):
+    path = tmp_path / "noise0.json"
+    path.write_text(json.dumps(_result({"reach": [], "push": []})))
+    with pytest.raises(ValueError, match="holds no episode"):
+        read_result(path)
+
+
 def test_grid_table_layout_on_fixed_inputs():
     cells = {
         "fm": {"goal": Cell(5, 10), "long": Cell(2, 10)},

@@ -123,6 +123,22 @@ def test_the_table_gives_the_gap_each_arm_closes():
     assert row.endswith("| +0.50 | – | – | 0.4 | 1 |")
 
 
+def test_the_gap_closed_compares_the_seeds_all_three_hold():
+    # The arm has seed 0 only, where it scored as fm did: it closed nothing, whatever fm's and
+    # the oracle's seed 1 (a partial run).
+    results = {
+        "fm": {"0": {0: _result([1, 0, 0, 0]), 1: _result([0, 0, 0, 0])}},
+        "fm_oracle": {"0": {0: _result([1, 1, 1, 0]), 1: _result([1, 1, 1, 1])}},
+        "fm_adv": {"0": {0: _result([1, 0, 0, 0])}},
+    }
+    assert sampling.gap_closed_at(results, "fm_adv", 0.0) == 0.0
+    results["fm_adv"]["0"][1] = _result([1, 1, 1, 1])  # seed 1 in: (5/8 - 1/8) / (7/8 - 1/8)
+    assert sampling.gap_closed_at(results, "fm_adv", 0.0) == pytest.approx(2 / 3)
+    assert sampling.gap_closed_at(results, "fm_adv", 0.2) is None  # not evaluated there
+    results["fm_oracle"]["0"] = results["fm"]["0"]
+    assert sampling.gap_closed_at(results, "fm_adv", 0.0) is None  # no gap to close
+
+
 def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questions():
     names = [d.name for d in sampling.draws()]
     pairs = sampling.comparisons(names)

@@ -28,7 +28,6 @@ mean of every SR the sequence's table shows, as in the paper's table.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import re
@@ -41,6 +40,7 @@ from arfm.bench import layout, protocols, scored, stages, twins
 from arfm.bench.protocol import Protocol, Report
 from arfm.bench.report import (
     Cell,
+    cell_record,
     comparisons,
     markdown_table,
     method_label,
@@ -607,7 +607,7 @@ def pooled(results: dict) -> dict:
         seq: {
             m: {
                 f"stage{i + 1}": {
-                    suite: dataclasses.asdict(pool(list(found.values())))
+                    suite: cell_record(pool(list(found.values())))
                     for suite, found in by_suite.items()
                 }
                 for i, by_suite in by_stage.items()

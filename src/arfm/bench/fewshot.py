@@ -66,7 +66,7 @@ def cells(results: dict, methods, ks) -> dict[str, dict[str, Cell]]:
             seeds = set.intersection(*(set(by.get(n, {})) for n in noises))
             if seeds:
                 per_seed = [[by[n][s] for n in noises] for s in sorted(seeds)]
-                out.setdefault(m, {})[str(k)] = pool_seeds(per_seed)
+                out.setdefault(m, {})[str(k)] = pool_seeds(per_seed, sorted(seeds))
     return out
 
 

@@ -84,7 +84,8 @@ def suite_tables(cfg: BenchConfig, results: dict, noisy: list[str]) -> str:
                     [
                         [results[s][m][n][k] for n in noisy]
                         for k in paired_seeds(results[s][m], noisy)
-                    ]
+                    ],
+                    paired_seeds(results[s][m], noisy),
                 )
                 for s in suites
             }

@@ -26,7 +26,14 @@ from typing import TYPE_CHECKING
 from arfm import config as cfg_io
 from arfm.bench import layout, provenance, scored, stages, twins
 from arfm.bench.parallel import Task, job_count, run_tasks
-from arfm.bench.report import markdown_table, mean_diagnostic, method_label, pool, read_seeds
+from arfm.bench.report import (
+    cell_record,
+    markdown_table,
+    mean_diagnostic,
+    method_label,
+    pool,
+    read_seeds,
+)
 from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
 from arfm.io import atomic_write_json, atomic_write_text, check_writable
@@ -450,7 +457,7 @@ def pooled(results: dict) -> dict:
     """results.json's cells: :func:`load_results`'s, each seed's episodes pooled."""
     return {
         suite: {
-            m: {n: dataclasses.asdict(pool(list(rs.values()))) for n, rs in by_n.items()}
+            m: {n: cell_record(pool(list(rs.values()))) for n, rs in by_n.items()}
             for m, by_n in by_m.items()
         }
         for suite, by_m in results.items()

@@ -23,6 +23,8 @@ class Cell:
     successes: int
     n: int
     seed_srs: tuple[float, ...] = ()
+    seeds: tuple = ()
+    """The training seeds of ``seed_srs``, in their order (() where the caller did not say)."""
 
     @property
     def sr(self) -> float:
@@ -66,6 +68,8 @@ def read_result(path: str | Path) -> dict:
             f"{path} is not an evaluation result (no 'eval/tasks' with per-episode "
             f"'successes'): {_REDO}"
         )
+    if not any(t["successes"] for t in tasks.values()):
+        raise ValueError(f"{path} holds no episode: {_REDO}")
     return result
 
 
@@ -98,14 +102,21 @@ def paired_seeds(by_noise: dict, noises: list[str]) -> list:
     return sorted(common or ())
 
 
-def pool_seeds(per_seed: Sequence[Sequence[Mapping]]) -> Cell:
-    """Pool several results per seed (e.g. noise levels): one SR per seed, episodes pooled."""
+def pool_seeds(per_seed: Sequence[Sequence[Mapping]], seeds: Sequence = ()) -> Cell:
+    """Pool several results per seed (e.g. noise levels): one SR per seed, episodes pooled;
+    ``seeds`` names the training seed of each entry of ``per_seed``."""
     cells = [pool(rs) for rs in per_seed]
     return Cell(
         sum(c.successes for c in cells),
         sum(c.n for c in cells),
         tuple(c.sr for c in cells),
+        tuple(seeds),
     )
+
+
+def cell_record(cell: Cell) -> dict:
+    """A cell as results.json keeps it: its episodes and per-seed SRs."""
+    return {"successes": cell.successes, "n": cell.n, "seed_srs": list(cell.seed_srs)}
 
 
 def seed_cells(
@@ -258,16 +269,30 @@ def grid_table(
             avg = Cell(
                 sum(c.successes for c in present),
                 sum(c.n for c in present),
-                _mean_seed_srs([c.seed_srs for c in present]),
+                _mean_seed_srs(present),
             )
             row.append(avg.text())
         rows.append(row)
     return markdown_table(header, rows)
 
 
-def _mean_seed_srs(per_column: Sequence[tuple[float, ...]]) -> tuple[float, ...]:
-    """Per-seed averages over columns (columns must share the seeds)."""
-    if not per_column or len({len(c) for c in per_column}) != 1:
+def _mean_seed_srs(cells: Sequence[Cell]) -> tuple[float, ...]:
+    """Per-seed averages over columns, seed k's SRs averaged: () (no spread between seeds) where
+    the columns hold different seeds, or, for cells that do not name their seeds, different
+    numbers of them."""
+    if not cells:
+        return ()
+    named = [c.seeds for c in cells if c.seeds]
+    if named:
+        if len(named) < len(cells) or len({frozenset(s) for s in named}) != 1:
+            return ()
+        order = sorted(named[0])
+        per_column = [
+            [dict(zip(c.seeds, c.seed_srs, strict=True))[k] for k in order] for c in cells
+        ]
+    else:
+        per_column = [c.seed_srs for c in cells]
+    if len({len(c) for c in per_column}) != 1:
         return ()
     return tuple(
         sum(col[i] for col in per_column) / len(per_column) for i in range(len(per_column[0]))

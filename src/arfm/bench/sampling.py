@@ -97,9 +97,16 @@ def comparisons(names: list[str]) -> list[tuple[str, str]]:
     return pairs + [q for q in questions if set(q) <= ran]
 
 
-def _sr(results: dict, name: str, sigma: float) -> float | None:
-    found = list(results.get(name, {}).get(f"{sigma:g}", {}).values())
-    return pool(found).sr if found else None
+def gap_closed_at(results: dict, arm: str, sigma: float) -> float | None:
+    """(arm - fm) / (fm_oracle - fm) at ``sigma``, each SR pooled over the seeds all three
+    were evaluated with (a partial run's other seeds would compare different training seeds);
+    None without such a seed or without a gap."""
+    by = [results.get(name, {}).get(f"{sigma:g}", {}) for name in (arm, "fm", "fm_oracle")]
+    seeds = sorted(set.intersection(*(set(b) for b in by)))
+    if not seeds:
+        return None
+    sr, lo, hi = (pool([b[k] for k in seeds]).sr for b in by)
+    return (sr - lo) / (hi - lo) if hi > lo else None
 
 
 def sampling_table(results: dict, summaries: dict) -> str:
@@ -113,9 +120,8 @@ def sampling_table(results: dict, summaries: dict) -> str:
             found = list(results.get(d.name, {}).get(f"{sigma:g}", {}).values())
             cells.append(pool(found).text() if found else "–")
         for sigma in NOISE:
-            sr, lo, hi = (_sr(results, n, sigma) for n in (d.name, "fm", "fm_oracle"))
-            ok = None not in (sr, lo, hi) and hi > lo
-            cells.append(f"{(sr - lo) / (hi - lo):+.2f}" if ok else "–")
+            gap = gap_closed_at(results, d.name, sigma)
+            cells.append("–" if gap is None else f"{gap:+.2f}")
         for key in ("train/ess_frac", "train/sampled_frac", "train/sampling_temperature"):
             mean = mean_diagnostic(summaries, d.name, key)
             cells.append("–" if mean is None else f"{mean:.3g}")
