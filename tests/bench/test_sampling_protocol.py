@@ -154,7 +154,11 @@ def test_the_differences_compare_every_arm_with_fm_and_ask_the_protocols_questio
 
 def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tmp_path):
     from arfm.bench.report import points, seed_cells
-    from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference
+    from arfm.eval.metrics import (
+        newcombe_interval,
+        paired_state_bootstrap_difference,
+        seed_bootstrap_difference,
+    )
 
     cfg = BenchConfig(
         protocol="sampling", preset="ci", seeds=(0, 1), out=str(tmp_path),
@@ -176,7 +180,12 @@ def test_the_report_gives_each_arms_difference_from_fm_over_both_noise_levels(tm
     _, low, high = seed_bootstrap_difference(a, b)
     # (11 - 2) / 16 = +56.25 points (+56.3, halves away from zero), paired seed bootstrap
     assert row.startswith("| σ ∈ {0, 0.2} | fm_adv − fm | +56.3 |")
-    assert row.endswith(f"| [{points(low)}, {points(high)}] | 2 |")
+    assert f"| [{points(low)}, {points(high)}] | [" in row
+    # paired over seeds and states: the episode vectors, state j of seed k in both
+    ea = [[1, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 1, 0, 0, 0]]
+    fa = [[1, 1, 1, 0, 1, 1, 0, 0], [1, 1, 0, 0, 1, 1, 1, 1]]
+    _, p_low, p_high = paired_state_bootstrap_difference(fa, ea)
+    assert row.endswith(f"| [{points(p_low)}, {points(p_high)}] | 2 |")
     # episodes independent: Newcombe's interval on 11/16 against 2/16
     n_low, n_high = newcombe_interval(11, 16, 2, 16)
     assert f"| +56.3 | [{points(n_low)}, {points(n_high)}] |" in row

@@ -2,12 +2,14 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from arfm.eval.metrics import (
     Z_95,
     negative_backward_transfer,
     newcombe_interval,
+    paired_state_bootstrap_difference,
     seed_bootstrap_difference,
     success_rate,
     wilson_interval,
@@ -172,3 +174,30 @@ def test_seed_bootstrap_refuses_what_it_cannot_pair():
     assert seed_bootstrap_difference([(1, 2)], [(1, 2), (2, 2)], paired=False, n_boot=10)
     with pytest.raises(ValueError, match="successes <= episodes"):
         seed_bootstrap_difference([(3, 2)], [(1, 2)])
+
+
+def test_paired_state_bootstrap_is_the_state_bootstrap_of_one_seed_and_keeps_the_pairing():
+    rng = np.random.default_rng(4)
+    a = (rng.random((1, 2000)) < 0.6).astype(float)
+    b = a.copy()
+    flip = rng.choice(2000, 100, replace=False)  # b fails 100 states that a solves or fails
+    b[0, flip] = 0.0
+    point, low, high = paired_state_bootstrap_difference(a, b, n_boot=20_000, seed=1)
+    d = (a - b)[0]
+    assert point == pytest.approx(d.mean())
+    # One seed: a bootstrap over states of the mean difference, ~ point ± 1.96 sd / sqrt(E).
+    half = 1.959964 * d.std() / np.sqrt(d.size)
+    assert low == pytest.approx(point - half, abs=0.1 * half)
+    assert high == pytest.approx(point + half, abs=0.1 * half)
+    # The same SRs as independent samples would give a much wider Newcombe interval.
+    ka, kb, n = int(a.sum()), int(b.sum()), a.size
+    n_low, n_high = newcombe_interval(ka, n, kb, n)
+    assert high - low < 0.5 * (n_high - n_low)
+    # Equal outcomes: no difference in any draw; seeds resampled as rows of the pair.
+    same = np.tile(a, (3, 1))
+    assert paired_state_bootstrap_difference(same, same, n_boot=200) == (0.0, 0.0, 0.0)
+    seeds = np.stack([np.ones(50), np.zeros(50), np.zeros(50)])  # seed 0 alone differs
+    _, low, high = paired_state_bootstrap_difference(seeds, np.zeros((3, 50)), n_boot=5000)
+    assert low == 0.0 and high == 1.0  # the draws of 0 to 3 copies of seed 0, among 3 rows
+    with pytest.raises(ValueError, match="one shape"):
+        paired_state_bootstrap_difference(a, np.zeros((2, 2000)))

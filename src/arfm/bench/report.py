@@ -13,7 +13,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from arfm.eval.metrics import newcombe_interval, seed_bootstrap_difference, wilson_interval
+from arfm.eval.metrics import (
+    newcombe_interval,
+    paired_state_bootstrap_difference,
+    seed_bootstrap_difference,
+    wilson_interval,
+)
 
 
 @dataclass(frozen=True)
@@ -141,6 +146,10 @@ class Difference:
     newcombe: tuple[float, float]
     bootstrap: tuple[float, float]
     seeds: int
+    paired: tuple[float, float] | None = None
+    """The paired bootstrap's interval over seeds and evaluation states
+    (arfm.eval.metrics.paired_state_bootstrap_difference); None where the two methods' episodes
+    are not the same states."""
 
 
 def difference(
@@ -162,7 +171,32 @@ def difference(
     a, b = (seed_cells(results, suites, x, noises, seeds) for x in (method, reference))
     (ka, na), (kb, nb) = (tuple(map(sum, zip(*c, strict=True))) for c in (a, b))
     point, low, high = seed_bootstrap_difference(a, b)
-    return Difference(point, newcombe_interval(ka, na, kb, nb), (low, high), len(seeds))
+    paired = None
+    ea, eb = (episode_matrix(results, suites, x, noises, seeds) for x in (method, reference))
+    if ea is not None and ea[0] == eb[0]:
+        paired = paired_state_bootstrap_difference(ea[1], eb[1])[1:]
+    return Difference(point, newcombe_interval(ka, na, kb, nb), (low, high), len(seeds), paired)
+
+
+def episode_matrix(
+    results: dict, suites: Sequence[str], method: str, noises: Sequence[str], seeds: Sequence
+) -> tuple[list, list[list[bool]]] | None:
+    """``method``'s outcomes [seeds, states] over ``suites`` and ``noises`` with the states'
+    keys (suite, noise, task, episode) in column order; None where the seeds did not all play
+    the same states."""
+    keys, rows = None, []
+    for k in seeds:
+        row_keys, row = [], []
+        for s in suites:
+            for n in noises:
+                for task, t in sorted(results[s][method][n][k]["eval/tasks"].items()):
+                    row_keys += [(s, n, task, e) for e in range(len(t["successes"]))]
+                    row += [bool(x) for x in t["successes"]]
+        if keys is not None and row_keys != keys:
+            return None
+        keys = row_keys
+        rows.append(row)
+    return keys, rows
 
 
 def points(d: float) -> str:
@@ -205,9 +239,10 @@ def difference_table(
             d = difference(results, suites, m, ref, noises)
             if d is None:
                 continue
+            paired = "–" if d.paired is None else interval_points(d.paired)
             rows.append([
                 setting, f"{method_label(m)} − {method_label(ref)}", points(d.point),
-                interval_points(d.newcombe), interval_points(d.bootstrap), str(d.seeds),
+                interval_points(d.newcombe), interval_points(d.bootstrap), paired, str(d.seeds),
             ])  # fmt: skip
     if not rows:
         return ""
@@ -219,9 +254,15 @@ def difference_table(
         "interval of a bootstrap over training seeds (seed k of both paired) and their episodes, "
         "which carries the spread between seeds (arfm.eval.metrics); with few seeds it still "
         "understates that spread (a percentile bootstrap over n clusters shrinks their variance "
-        "by (n - 1) / n, and 3 seeds give 10 distinct draws).\n\n"
+        "by (n - 1) / n, and 3 seeds give 10 distinct draws). Both treat the two methods' "
+        "episodes as independent, but every method and seed plays the same evaluation states "
+        "(task, episode, noise level), and two policies tend to succeed on the same easy ones; "
+        "paired: the 95% percentile interval of a bootstrap that draws training seeds and "
+        "states jointly for both methods, which keeps that correlation (narrower than the "
+        "others where the methods agree state by state).\n\n"
         + markdown_table(
-            ["noise", "difference", "points", "Newcombe", "seed bootstrap", "seeds"], rows
+            ["noise", "difference", "points", "Newcombe", "seed bootstrap", "paired", "seeds"],
+            rows,
         )
     )
 

@@ -128,6 +128,37 @@ def seed_bootstrap_statistic(
     return point, float(low), float(high)
 
 
+def paired_state_bootstrap_difference(
+    a, b, *, n_boot: int = 10_000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float, float]:
+    """The SR of ``a`` minus that of ``b`` where both met the same evaluation states, with a
+    percentile interval from a bootstrap that draws training seeds and states jointly for both.
+
+    ``a`` and ``b``: outcomes [seeds, states] (0/1), row k the training seed k of each method,
+    column j the same state (task, episode, noise level) for every seed and both methods, as
+    the bench evaluates them. Each draw takes S seed rows and E state columns with replacement,
+    the same for both methods, and the difference of the means over the drawn cells: the
+    correlation of the two methods on a state (both succeed where it is easy) is kept, and the
+    spread of the states counts as well as that of the seeds. Returns (difference, low, high).
+    """
+    import numpy as np
+
+    a, b = (np.asarray(x, dtype=np.float64) for x in (a, b))
+    if a.shape != b.shape or a.ndim != 2 or 0 in a.shape:
+        raise ValueError(f"a and b must be [seeds, states] of one shape, got {a.shape}, {b.shape}")
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    rng = np.random.default_rng(seed)
+    d = a - b
+    n_seeds, n_states = d.shape
+    rows = rng.multinomial(n_seeds, np.full(n_seeds, 1 / n_seeds), size=n_boot)  # [n_boot, S]
+    cols = rng.multinomial(n_states, np.full(n_states, 1 / n_states), size=n_boot)  # [n_boot, E]
+    diffs = np.einsum("bs,se,be->b", rows, d, cols) / (n_seeds * n_states)
+    tail = (1 - level) / 2
+    low, high = np.quantile(diffs, [tail, 1 - tail])
+    return float(d.mean()), float(low), float(high)
+
+
 def negative_backward_transfer(
     sr_after_stage: Sequence[float], sr_after_last: Sequence[float]
 ) -> float:
