@@ -194,21 +194,43 @@ def headline(root: Path) -> str | None:
         for suite, by in results.items():
             lo, hi, cell = cells[suite]["fm"].sr, cells[suite]["fm_oracle"].sr, cells[suite][m]
             d = None if m == "fm" else difference(results, [suite], m, "fm", sorted(by[m]))
+            gap = f"{(cell.sr - lo) / (hi - lo):+.2f}" if hi > lo else "–"
+            if hi > lo and m not in ("fm", "fm_oracle"):  # 0 and 1 by definition for those
+                gap += " " + _gap_interval(results, suite, m, sorted(by[m]))
             row += [
                 cell.text(),
                 "–" if d is None else f"{points(d.point)} {interval_points(d.bootstrap)}",
-                f"{(cell.sr - lo) / (hi - lo):+.2f}" if hi > lo else "–",
+                gap,
             ]
         rows.append(row)
     return (
         "Success rate in percent over the evaluation episodes of the seeds that all five have, "
         "95% Wilson interval, ± the standard deviation between seeds; − fm: the difference from "
         "fm in points with the 95% interval of a bootstrap over training seeds (seed k of both "
-        "paired) and their episodes; gap closed: (SR − SR_fm) / (SR_fm_oracle − SR_fm). "
+        "paired) and their episodes; gap closed: (SR − SR_fm) / (SR_fm_oracle − SR_fm), with the "
+        "95% interval of a bootstrap that draws training seeds and evaluation states jointly for "
+        "the three (arfm.eval.metrics.paired_state_bootstrap). "
         + "; ".join(notes)
         + ".\n\n"
         + markdown_table(header, rows)
     )
+
+
+def _gap_interval(results: dict, suite: str, method: str, noises: list) -> str:
+    """The paired bootstrap's 95% interval of ``method``'s gap closed, as "[lo, hi]"."""
+    from arfm.bench.report import episode_matrix
+    from arfm.eval.metrics import paired_state_bootstrap
+
+    seeds = sorted(results[suite]["fm"][noises[0]])
+    found = [
+        episode_matrix(results, [suite], m, noises, seeds) for m in (method, "fm", "fm_oracle")
+    ]
+    if any(f is None for f in found) or len({tuple(f[0]) for f in found}) != 1:
+        return "[–]"
+    _, low, high = paired_state_bootstrap(
+        [f[1] for f in found], lambda sr: (sr[0] - sr[1]) / (sr[2] - sr[1])
+    )
+    return f"[{low:+.2f}, {high:+.2f}]"
 
 
 def write_headline(root: Path) -> None:

@@ -132,31 +132,50 @@ def paired_state_bootstrap_difference(
     a, b, *, n_boot: int = 10_000, level: float = 0.95, seed: int = 0
 ) -> tuple[float, float, float]:
     """The SR of ``a`` minus that of ``b`` where both met the same evaluation states, with a
-    percentile interval from a bootstrap that draws training seeds and states jointly for both.
+    percentile interval from a bootstrap that draws training seeds and states jointly for both
+    (:func:`paired_state_bootstrap`). Returns (difference, low, high)."""
+    return paired_state_bootstrap(
+        [a, b], lambda m: m[0] - m[1], n_boot=n_boot, level=level, seed=seed
+    )
 
-    ``a`` and ``b``: outcomes [seeds, states] (0/1), row k the training seed k of each method,
-    column j the same state (task, episode, noise level) for every seed and both methods, as
+
+def paired_state_bootstrap(
+    outcomes, statistic: Callable, *, n_boot: int = 10_000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float, float]:
+    """A statistic of several methods' SRs where all met the same evaluation states, with a
+    percentile interval from a bootstrap that draws training seeds and states jointly for all.
+
+    ``outcomes``: one array [seeds, states] (0/1) per method, row k the training seed k of each
+    method, column j the same state (task, episode, noise level) for every seed and method, as
     the bench evaluates them. Each draw takes S seed rows and E state columns with replacement,
-    the same for both methods, and the difference of the means over the drawn cells: the
-    correlation of the two methods on a state (both succeed where it is easy) is kept, and the
-    spread of the states counts as well as that of the seeds. Returns (difference, low, high).
+    the same for every method; ``statistic`` maps the methods' SRs over the drawn cells, an array
+    [methods, draws] (or [methods] for the data), to a value per draw. The correlation of the
+    methods on a state (all succeed where it is easy) is kept, and the spread of the states
+    counts as well as that of the seeds. A draw whose statistic is not finite (a ratio over a
+    gap of 0) is left out of the interval. Returns (statistic on the data, low, high).
     """
     import numpy as np
 
-    a, b = (np.asarray(x, dtype=np.float64) for x in (a, b))
-    if a.shape != b.shape or a.ndim != 2 or 0 in a.shape:
-        raise ValueError(f"a and b must be [seeds, states] of one shape, got {a.shape}, {b.shape}")
+    shapes = [np.shape(o) for o in outcomes]
+    if not shapes or len(set(shapes)) != 1 or len(shapes[0]) != 2 or 0 in shapes[0]:
+        raise ValueError(f"outcomes must be arrays [seeds, states] of one shape, got {shapes}")
+    arrays = np.asarray(outcomes, dtype=np.float64)  # [methods, seeds, states]
     if not 0 < level < 1:
         raise ValueError(f"level must be in (0, 1), got {level}")
     rng = np.random.default_rng(seed)
-    d = a - b
-    n_seeds, n_states = d.shape
+    _, n_seeds, n_states = arrays.shape
     rows = rng.multinomial(n_seeds, np.full(n_seeds, 1 / n_seeds), size=n_boot)  # [n_boot, S]
     cols = rng.multinomial(n_states, np.full(n_states, 1 / n_states), size=n_boot)  # [n_boot, E]
-    diffs = np.einsum("bs,se,be->b", rows, d, cols) / (n_seeds * n_states)
+    means = np.einsum("bs,mse,be->mb", rows, arrays, cols) / (n_seeds * n_states)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        draws = np.asarray(statistic(means), dtype=np.float64)
+        point = float(statistic(arrays.mean(axis=(1, 2))))
+    draws = draws[np.isfinite(draws)]
+    if not draws.size:
+        raise ValueError("the statistic is not finite in any bootstrap draw")
     tail = (1 - level) / 2
-    low, high = np.quantile(diffs, [tail, 1 - tail])
-    return float(d.mean()), float(low), float(high)
+    low, high = np.quantile(draws, [tail, 1 - tail])
+    return point, float(low), float(high)
 
 
 def negative_backward_transfer(
