@@ -150,8 +150,22 @@ def test_the_headline_pools_the_seeds_every_method_has_and_gives_the_gap_closed(
         "fm_oracle (oracle filter)",
     ]
     assert rows["fm_adv (recipe)"].startswith("| fm_adv (recipe) | 80.0 [")
-    assert rows["fm_adv (recipe)"].endswith("| +1.20 |")  # (0.8 - 0.2) / (0.7 - 0.2)
-    assert rows["arfm"].endswith("| +0.60 |") and rows["fm"].endswith("| – | +0.00 |")
+    # (0.8 - 0.2) / (0.7 - 0.2), with the paired seeds-and-states bootstrap's interval over the
+    # 20 states (10 episodes at each noise level) of seed 0
+    from arfm.eval.metrics import paired_state_bootstrap
+
+    def outcomes(p):
+        k = round(10 * p)
+        return [[1] * k + [0] * (10 - k) + [1] * k + [0] * (10 - k)]
+
+    _, g_low, g_high = paired_state_bootstrap(
+        [outcomes(sr[m]) for m in ("fm_adv", "fm", "fm_oracle")],
+        lambda x: (x[0] - x[1]) / (x[2] - x[1]),
+    )
+    assert rows["fm_adv (recipe)"].endswith(f"| +1.20 [{g_low:+.2f}, {g_high:+.2f}] |")
+    assert g_low < 1.2 < g_high
+    assert "| +0.60 [" in rows["arfm"] and rows["fm"].endswith("| – | +0.00 |")
+    assert rows["fm_oracle (oracle filter)"].endswith("| +1.00 |")
     # − fm: the seed bootstrap's difference over seed 0 (the seed all have), both noise levels
     from arfm.bench.report import points
     from arfm.eval.metrics import seed_bootstrap_difference
