@@ -57,7 +57,7 @@ def test_the_dropout_comes_from_the_steps_generator_not_the_global_one(labelled_
     _, other = draws(tmp_path / "c", 4, 0)
     u = batch[DROPOUT_DRAW]
     assert u.shape == (trainer.config.data.batch_size,)
-    assert 0 <= float(u.min()) and float(u.max()) < 1
+    assert float(u.min()) >= 0 and float(u.max()) < 1
     assert torch.equal(u, same[DROPOUT_DRAW]) and not torch.equal(u, other[DROPOUT_DRAW])
     model = trainer.accelerator.unwrap_model(trainer.policy)
     for column in trainer.label_columns:
