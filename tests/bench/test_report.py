@@ -137,5 +137,20 @@ def test_the_difference_table_pools_suites_and_pairs_the_seeds_both_methods_have
     # seeds 0, 1 over both suites: arfm 19/40, fm 10/40
     low, high = newcombe_interval(19, 40, 10, 40)
     _, b_low, b_high = seed_bootstrap_difference([(9, 20), (10, 20)], [(3, 20), (7, 20)])
-    want = f"| +22.5 | [{points(low)}, {points(high)}] | [{points(b_low)}, {points(b_high)}] | 2 |"
+    # paired over seeds and states: per seed, goal's 10 episodes then object's, state by state
+    from arfm.eval.metrics import paired_state_bootstrap_difference
+
+    def outcomes(goal, obj):
+        return [
+            [1] * k + [0] * (10 - k) + [1] * j + [0] * (10 - j)
+            for k, j in zip(goal, obj, strict=True)
+        ]
+
+    _, p_low, p_high = paired_state_bootstrap_difference(
+        outcomes((5, 6), (4, 4)), outcomes((2, 4), (1, 3))
+    )
+    want = (
+        f"| +22.5 | [{points(low)}, {points(high)}] | [{points(b_low)}, {points(b_high)}] | "
+        f"[{points(p_low)}, {points(p_high)}] | 2 |"
+    )
     assert row.endswith(want), row
