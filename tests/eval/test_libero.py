@@ -95,11 +95,13 @@ def _constant_policy(value: float):
         def select_action(self, observation):
             return torch.full((len(observation["task"]), 7), value)
 
+        # PreTrainedPolicy's other abstract methods: the evaluation loop never calls them, so
+        # any call is a failure of the test.
         def predict_action_chunk(self, observation):
-            raise NotImplementedError
+            raise AssertionError("the evaluation loop asks select_action only")
 
         def forward(self, batch):
-            raise NotImplementedError
+            raise AssertionError("the evaluation loop does not train")
 
         def get_optim_params(self):
             return []

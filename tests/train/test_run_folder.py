@@ -132,13 +132,13 @@ def test_resume_with_another_number_of_processes_is_refused(labelled_dataset, tm
     Trainer(cfg, progress=False).fit()
     path = checkpoint_at(out, 2).parent / "training_state" / TRAINING_STATE
     state = torch.load(path, weights_only=True)
-    assert state["processes"] == 1  # what this run had
+    assert state["processes"] == 1  # the number of processes of this run
     state["processes"] = 2  # as a run launched on two GPUs records it
     torch.save(state, path)
     longer = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, steps=3))
     with pytest.raises(TrainingError, match=r"trained with 2 process\(es\), this one has 1"):
         Trainer(longer, resume=True, progress=False)
-    assert checkpoint_at(out, 2).is_dir()  # the refused resume leaves the run as it was
+    assert checkpoint_at(out, 2).is_dir()  # a refused resume removes nothing of the run
 
 
 def test_a_nan_loss_says_whether_a_checkpoint_exists(labelled_dataset, tmp_path, monkeypatch):

@@ -22,6 +22,7 @@ from arfm.bench.protocol import Protocol
 from arfm.bench.report import (
     comparisons,
     difference_table,
+    gap_ratio,
     grid_table,
     markdown_table,
     method_label,
@@ -77,20 +78,7 @@ def suite_tables(cfg: BenchConfig, results: dict, noisy: list[str]) -> str:
     parts += ["## Multi-task success rate (σ = 0)\n", grid_table(clean, suites, average="average")]
     gaps = {"σ = 0": gap_closed(results, suites, cfg.methods, ["0"])}
     if noisy:
-        avg = {
-            m: {
-                # a partial run pools the seeds evaluated at every noise level
-                s: pool_seeds(
-                    [
-                        [results[s][m][n][k] for n in noisy]
-                        for k in paired_seeds(results[s][m], noisy)
-                    ],
-                    paired_seeds(results[s][m], noisy),
-                )
-                for s in suites
-            }
-            for m in cfg.methods
-        }
+        avg = {m: {s: _noisy_cell(results[s][m], noisy) for s in suites} for m in cfg.methods}
         levels = ", ".join(noisy)
         parts += [
             f"\n## Action perturbation, averaged over σ ∈ {{{levels}}}\n",
@@ -145,18 +133,17 @@ def gap_closed(results: dict, suites: list[str], methods: tuple[str, ...], noise
                 continue
 
             out[(suite, m)] = (
-                _gap_ratio(by, m, seeds, noises),
-                [_gap_ratio(by, m, [k], noises) for k in seeds],
+                gap_ratio(by, m, seeds, noises),
+                [gap_ratio(by, m, [k], noises) for k in seeds],
             )
     return out
 
 
-def _gap_ratio(by: dict, method: str, seeds: list, noises: list[str]) -> float:
-    def sr(name: str) -> float:
-        return pool([by[name][n][k] for n in noises for k in seeds]).sr
-
-    gap = sr("fm_oracle") - sr("fm")
-    return (sr(method) - sr("fm")) / gap if gap > 0 else float("nan")
+def _noisy_cell(by_noise: dict, noisy: list[str]):
+    """One method's SR on one suite pooled over ``noisy``, over the seeds evaluated at every one
+    of them (a partial run's others are left out), each seed's SR its mean over them."""
+    seeds = paired_seeds(by_noise, noisy)
+    return pool_seeds([[by_noise[n][k] for n in noisy] for k in seeds], seeds)
 
 
 def gap_table(gaps: dict) -> str:

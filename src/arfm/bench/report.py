@@ -124,6 +124,17 @@ def cell_record(cell: Cell) -> dict:
     return {"successes": cell.successes, "n": cell.n, "seed_srs": list(cell.seed_srs)}
 
 
+def gap_ratio(by: dict, method: str, seeds: Sequence, noises: Sequence[str]) -> float:
+    """(SR - SR_fm) / (SR_fm_oracle - SR_fm) of ``method`` with each SR pooled over ``seeds``
+    and ``noises`` (by: method -> noise label -> {seed: result}); NaN without a gap."""
+
+    def sr(name: str) -> float:
+        return pool([by[name][n][k] for n in noises for k in seeds]).sr
+
+    gap = sr("fm_oracle") - sr("fm")
+    return (sr(method) - sr("fm")) / gap if gap > 0 else float("nan")
+
+
 def seed_cells(
     results: dict, suites: Sequence[str], method: str, noises: Sequence[str], seeds
 ) -> list:

@@ -26,6 +26,7 @@ weights and the share of the frames the sampler draws from) and ``sampling.png``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -34,6 +35,7 @@ from arfm.bench import protocols
 from arfm.bench.protocol import Entry, FirstSuiteProtocol, Unit, entries
 from arfm.bench.report import (
     difference_table,
+    gap_ratio,
     markdown_table,
     mean_diagnostic,
     method_label,
@@ -101,12 +103,13 @@ def gap_closed_at(results: dict, arm: str, sigma: float) -> float | None:
     """(arm - fm) / (fm_oracle - fm) at ``sigma``, each SR pooled over the seeds all three
     were evaluated with (a partial run's other seeds would compare different training seeds);
     None without such a seed or without a gap."""
-    by = [results.get(name, {}).get(f"{sigma:g}", {}) for name in (arm, "fm", "fm_oracle")]
+    label = f"{sigma:g}"
+    by = [results.get(name, {}).get(label, {}) for name in (arm, "fm", "fm_oracle")]
     seeds = sorted(set.intersection(*(set(b) for b in by)))
     if not seeds:
         return None
-    sr, lo, hi = (pool([b[k] for k in seeds]).sr for b in by)
-    return (sr - lo) / (hi - lo) if hi > lo else None
+    ratio = gap_ratio(results, arm, seeds, [label])
+    return None if math.isnan(ratio) else ratio
 
 
 def sampling_table(results: dict, summaries: dict) -> str:

@@ -153,11 +153,13 @@ def check_reusable(path: Path, checkpoint: str, wanted: dict) -> bool:
     file; ValueError where it holds one of another checkpoint or other settings."""
     if not path.is_file():
         return False
+    from arfm.config import differences
+
     recorded = json.loads(path.read_text())
     theirs = {"checkpoint": recorded.get("checkpoint"), **(recorded.get("settings") or {})}
     mine = {"checkpoint": checkpoint, **wanted}
     differ = [
-        f"{k} {theirs.get(k)!r} there, {v!r} now" for k, v in mine.items() if theirs.get(k) != v
+        f"{k} {theirs.get(k)!r} there, {mine.get(k)!r} now" for k in differences(theirs, mine)
     ]
     if differ:
         raise ValueError(

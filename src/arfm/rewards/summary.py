@@ -6,6 +6,7 @@ corruption profile, and how well the per-episode advantages rank the episodes (d
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -172,9 +173,7 @@ def label_warnings(
         group_of = {e.episode_index: suites[e.episode_index] for e in episodes}
     else:
         group_of = {e.episode_index: "all" for e in episodes}
-    sizes: dict[str, int] = {}
-    for group in group_of.values():
-        sizes[group] = sizes.get(group, 0) + 1
+    sizes = Counter(group_of.values())
     alone = sorted(g for g, n in sizes.items() if n == 1)
     if alone:
         shown = ", ".join(repr(g) for g in alone[:5]) + (" ..." if len(alone) > 5 else "")
