@@ -315,3 +315,40 @@ def test_keep_copies_what_the_tables_read_and_the_copy_rebuilds_them(tmp_path, c
     assert (tmp_path / "whole" / "eval" / "tiny" / "fm_adv" / "seed0" / "noise0.json").is_file()
     keep_results(cfg, tmp_path / "fm", arms=True)
     assert not (tmp_path / "fm" / "eval" / "tiny" / "fm_adv").exists()
+
+
+def test_keeping_one_seed_or_arm_at_a_time_adds_it_to_the_kept_tables(tmp_path):
+    from arfm.bench.layout import eval_path
+    from arfm.bench.protocols import check_keep, keep_results
+
+    out, kept = tmp_path / "out", tmp_path / "kept"
+    for arm, seed, k in (("fm", 0, 1), ("fm_adv", 0, 3), ("fm", 1, 2), ("fm_oracle", 1, 4)):
+        for sigma in sampling.NOISE:
+            path = eval_path(out, "tiny", arm, seed, sigma)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(_result([1] * k + [0] * (4 - k))))
+
+    def recorded():
+        data = json.loads((kept / "results.json").read_text())
+        return data["config"], data["pooled"]["tiny"]
+
+    # the kept tables are of fm and fm_adv, seed 0
+    keep_results(BenchConfig("sampling", "ci", (0,), str(out), arms=("fm", "fm_adv")), kept, True)
+    config, pooled = recorded()
+    assert config["seeds"] == [0] and config["arms"] == ["fm", "fm_adv"]
+    assert pooled["fm"]["0"]["n"] == 4
+    # a run of seed 1's fm_oracle (its tables: every arm) adds that seed and arm to them
+    keep_results(BenchConfig("sampling", "ci", (1,), str(out), arms=("fm_oracle",)), kept)
+    config, pooled = recorded()
+    assert config["seeds"] == [0, 1] and config["arms"] == ["fm", "fm_adv", "fm_oracle"]
+    assert (pooled["fm"]["0"]["successes"], pooled["fm"]["0"]["n"]) == (3, 8)  # 1/4 + 2/4
+    assert pooled["fm_oracle"]["0"]["seed_srs"] == [1.0] and "fm-sample-episode-T1" not in pooled
+    assert "seeds 0, 1" in (kept / "tables.md").read_text().splitlines()[0]
+    # a run of every arm makes them the tables of every arm
+    keep_results(BenchConfig("sampling", "ci", (1,), str(out)), kept)
+    config, pooled = recorded()
+    assert config["arms"] == [] and "fm-sample-episode-T1" in pooled
+    # a kept folder of another protocol is refused before anything is copied
+    other = BenchConfig("perturbation", "ci", (0,), str(out))
+    with pytest.raises(ValueError, match="holds the tables of --protocol sampling --preset ci"):
+        check_keep(other, kept)

@@ -101,9 +101,11 @@ def write_tables(cfg: BenchConfig, seconds: float | None, arms: bool = False) ->
 
 
 def check_keep(cfg: BenchConfig, dest: Path) -> None:
-    """Refuse a --keep folder that is --out itself (before any work)."""
+    """Refuse a --keep folder that is --out itself, or that holds the tables of another
+    protocol or preset (:func:`kept_config`), before any work."""
     if Path(dest).resolve() == Path(cfg.out).resolve():
         raise ValueError(f"--keep {dest} is the bench's --out; name another folder")
+    kept_config(cfg, dest)
 
 
 def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
@@ -111,11 +113,47 @@ def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
     JSONs and training summaries (:meth:`Protocol.recorded`) and each suite's label record —
     and write the tables there: a small copy (no checkpoint, no dataset) that ``--report_only
     --out DEST`` rebuilds, e.g. the committed ``results/`` folder of a run. Files already in
-    ``dest`` are kept unless the copy replaces them. Returns ``dest``'s tables.md."""
-    if not arms:  # the tables are of the whole protocol: so is what they read
-        cfg = dataclasses.replace(cfg, arms=())
-    copy_records(cfg, dest)
-    return write_tables(dataclasses.replace(cfg, out=str(Path(dest))), None, arms=arms)
+    ``dest`` are kept unless the copy replaces them, and ``dest``'s tables go on covering what
+    they covered (:func:`kept_config`). Returns ``dest``'s tables.md."""
+    tables = kept_config(cfg, dest, arms)
+    # the tables of the whole protocol read the whole protocol's files; --arms, those arms'
+    copy_records(cfg if arms else dataclasses.replace(cfg, arms=()), dest)
+    return write_tables(tables, None, arms=True)
+
+
+def kept_config(cfg: BenchConfig, dest: Path, arms: bool = False) -> BenchConfig:
+    """The configuration of ``dest``'s tables after a --keep of ``cfg`` into it: ``cfg``'s at
+    ``dest``, with the seeds that ``dest``'s results.json already records joined in. Arms, for
+    a protocol whose tables list the arms they have (sampling): a new ``dest`` gets every arm,
+    or with ``arms`` (``--report_only --arms``) those of ``cfg``; a ``dest`` of some arms gets
+    those and ``cfg``'s (every arm where either has all). A long run kept one seed or arm at a
+    time so adds each to the kept tables instead of narrowing them to the last one. A ``dest``
+    whose tables are of another protocol or preset is refused."""
+    cfg = dataclasses.replace(cfg, out=str(Path(dest)))
+    path = Path(dest) / "results.json"
+    if not path.is_file():
+        keep_arms = arms and cfg.definition.arm_tables
+        return cfg if keep_arms else dataclasses.replace(cfg, arms=())
+    try:
+        recorded = json.loads(path.read_text())["config"]
+        protocol, preset = recorded["protocol"], recorded["preset"]
+        seeds, recorded_arms = tuple(recorded["seeds"]), tuple(recorded.get("arms") or ())
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"--keep {dest}: its results.json records no bench configuration ({err}); name "
+            "another folder, or move that results.json away"
+        ) from err
+    if (protocol, preset) != (cfg.protocol, cfg.preset):
+        raise ValueError(
+            f"--keep {dest} holds the tables of --protocol {protocol} --preset {preset}, not "
+            f"of --protocol {cfg.protocol} --preset {cfg.preset}; name another folder"
+        )
+    joined = tuple(sorted({*seeds, *cfg.seeds}))
+    if cfg.definition.arm_tables and recorded_arms and cfg.arms:
+        both = (*recorded_arms, *(a for a in cfg.arms if a not in recorded_arms))
+    else:
+        both = ()
+    return dataclasses.replace(cfg, seeds=joined, arms=both)
 
 
 def copy_records(cfg: BenchConfig, dest: Path) -> list[Path]:
