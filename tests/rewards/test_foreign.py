@@ -298,6 +298,13 @@ def test_camera_and_joint_detection_rules():
     )
     assert only_wrist["camera_main"][0] is None and "wrist" in only_wrist["camera_main"][1]
     assert only_wrist["joints"][0] == "observation.state"
+    # A view word counts at the start of a word of the name: laptop and desktop hold "top" but
+    # are no top view, so the main camera is the top_down one after them.
+    words = generic_keys(
+        _meta({f"observation.images.{n}": _camera() for n in ("laptop", "desktop", "top_down")})
+    )
+    assert words["camera_main"][0] == "observation.images.top_down"
+    assert "starting 'top'" in words["camera_main"][1]
     # A camera the user gave to one role is not picked for the other.
     taken = generic_keys(
         _meta({k: _camera() for k in ("observation.images.wrist", "observation.images.gripper")}),

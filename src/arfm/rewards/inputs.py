@@ -14,6 +14,7 @@ spawned worker starts in a fraction of a second.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,9 +39,12 @@ PROFILE_KEY = "corruption_profile"
 MIN_EPISODE_LENGTH = 3  # the acceleration terms difference three frames
 
 WRIST_WORDS = ("wrist", "gripper", "hand")
-"""A camera whose name (the key's last dotted part) contains one of these is a wrist camera."""
+"""A camera whose name (the key's last dotted part) contains one of these is a wrist camera
+(anywhere in it: cam_rightwrist, handeye)."""
 MAIN_WORDS = ("front", "main", "top", "agentview", "high", "overhead", "scene", "image")
-"""Names of third-person views: the main camera is the first non-wrist camera named like one."""
+"""Names of third-person views: the main camera is the first non-wrist camera with a word of
+its name (split at anything not a letter or digit) that starts with one of these (top_down,
+frontview; not laptop or desktop)."""
 GRIPPER_WORD = "gripper"
 MAX_GRIPPERS = 2
 """More action names with "gripper" than this are a pose (gripper_x, ...), not gripper commands."""
@@ -232,7 +236,14 @@ def _name(key: str) -> str:
 
 
 def _word(key: str, words: Sequence[str]) -> str | None:
+    """The first of ``words`` that the key's name contains."""
     return next((w for w in words if w in _name(key)), None)
+
+
+def _word_start(key: str, words: Sequence[str]) -> str | None:
+    """The first of ``words`` that a word of the key's name starts with (cam_high -> high)."""
+    parts = re.split(r"[^a-z0-9]+", _name(key))
+    return next((w for w in words if any(part.startswith(w) for part in parts)), None)
 
 
 def _is_vector(spec: Mapping) -> bool:
@@ -302,9 +313,10 @@ def generic_keys(meta: DatasetMeta, taken: Sequence[str] = ()) -> dict[str, tupl
     else:
         out["camera_wrist"] = (None, f"no camera named like a wrist camera ({words})")
     others = [k for k in cams if not _word(k, WRIST_WORDS)]
-    main = next((k for k in others if _word(k, MAIN_WORDS)), None)
+    main = next((k for k in others if _word_start(k, MAIN_WORDS)), None)
     if main is not None:
-        why = f"first camera not named {words} whose name contains {_word(main, MAIN_WORDS)!r}"
+        word = _word_start(main, MAIN_WORDS)
+        why = f"first camera not named {words} with a word of its name starting {word!r}"
         out["camera_main"] = (main, why)
     elif others:
         out["camera_main"] = (others[0], f"first camera not named {words}")
