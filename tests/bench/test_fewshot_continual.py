@@ -106,6 +106,23 @@ def test_forgetting_compares_a_suite_on_the_seeds_both_of_its_stages_hold():
     assert continual.forgetting(stages, by_stage, {1}) == ({}, None)  # seed 1: nothing to compare
 
 
+def test_the_nbt_spread_is_that_of_each_seeds_drop_unclipped(tmp_path):
+    spec = continual.Spec(tmp_path, ("G2>G1+O1",), ("fm",), (0, 1), base=None)
+    ten = lambda k: _result([1] * k + [0] * (10 - k))  # noqa: E731
+    # seed 0 drops 80 -> 60, seed 1 gains 40 -> 60: pooled 60 -> 60, NBT 0; the drops +20 and
+    # -20 have sd 28.3 (the clipped 20 and 0 would have 14.1)
+    by_stage = {
+        0: {"goal": {0: ten(8), 1: ten(4)}},
+        1: {"goal": {0: ten(6), 1: ten(6)}, "object": {0: ten(5), 1: ten(5)}},
+    }
+    text = continual.tables(spec, {"G2>G1+O1": {"fm": by_stage}})
+    row = next(r for r in text.splitlines() if r.startswith("| fm |"))
+    assert row.endswith("| 0.0 ±28.3 | 56.7 |")  # Avg SR (60 + 60 + 50) / 3
+    assert continual.suite_srs(continual.parse_sequence("G2>G1+O1"), by_stage, {1}) == {
+        "goal": pytest.approx((0.4, 0.6))
+    }
+
+
 def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_path):
     spec = continual.Spec(tmp_path, ("G2>G1+O1",), ("fm", "arfm"), (0, 1), base=None)
     r = {  # method -> stage -> suite -> {seed: successes of 4 episodes}

@@ -401,21 +401,28 @@ def missing(spec: Spec) -> list[str]:
 def forgetting(stages_, by_stage: dict, seeds=None) -> tuple[dict[str, float], float | None]:
     """suite -> NBT, and the sequence's NBT, from the SRs pooled over ``seeds`` (all: None) that
     both of a suite's evaluations hold (a partial run's seeds differ between stages)."""
+    pairs = suite_srs(stages_, by_stage, seeds)
+    per_suite = {suite: negative_backward_transfer([a], [b]) for suite, (a, b) in pairs.items()}
+    before, after = [a for a, _ in pairs.values()], [b for _, b in pairs.values()]
+    total = negative_backward_transfer(before, after) if before else None
+    return per_suite, total
+
+
+def suite_srs(stages_, by_stage: dict, seeds=None) -> dict[str, tuple[float, float]]:
+    """suite -> (SR right after the stage that first trains on it, SR after the last stage),
+    for every suite first trained before the last stage, pooled over the ``seeds`` (all: None)
+    that both evaluations hold; a suite without such a seed is left out."""
     last = len(stages_) - 1
-    per_suite, before, after = {}, [], []
+    out = {}
     for suite, i in first_stage(stages_).items():
         if i == last:
             continue
         first, final = (by_stage.get(j, {}).get(suite, {}) for j in (i, last))
         both = set(first) & set(final) & (set(first) if seeds is None else set(seeds))
         a, b = _sr(first, both), _sr(final, both)
-        if a is None or b is None:
-            continue
-        per_suite[suite] = negative_backward_transfer([a], [b])
-        before.append(a)
-        after.append(b)
-    total = negative_backward_transfer(before, after) if before else None
-    return per_suite, total
+        if a is not None and b is not None:
+            out[suite] = (a, b)
+    return out
 
 
 def _sr(found: dict, seeds) -> float | None:
@@ -439,8 +446,10 @@ def tables(spec: Spec, results: dict) -> str:
 
     parts = [
         "SR in percent at σ = 0.1 over all seeds' evaluation episodes, 95% Wilson interval, ± the "
-        "standard deviation between training seeds. NBT (percentage points) from the pooled SRs, "
-        "± its standard deviation over seeds; Avg SR: the mean of the row's SR cells.\n"
+        "standard deviation between training seeds. NBT (percentage points): max(0, the drop "
+        "SR_i − SR_i^T of the pooled SRs), ± the standard deviation over seeds of each seed's "
+        "drop, not clipped (a seed that gained counts below 0); Avg SR: the mean of the row's "
+        "SR cells.\n"
     ]
     summary: dict[str, dict[str, list[float]]] = {}
     for seq in spec.sequences:
@@ -456,12 +465,14 @@ def tables(spec: Spec, results: dict) -> str:
             cells = [pool(list(by_stage[i][s].values())) for i, s in columns]
             row = [method_label(method)] + [c.text() for c in cells]
             per_suite, _ = forgetting(stages_, by_stage)
-            per_seed = [forgetting(stages_, by_stage, {k}) for k in spec.seeds]
+            per_seed = [suite_srs(stages_, by_stage, {k}) for k in spec.seeds]
             for s in forgotten:
                 if s not in per_suite:
                     row.append("–")
                     continue
-                std = _std([p[s] for p, _ in per_seed if s in p])
+                # the spread of the drop itself, unclipped: its mean over seeds is the pooled
+                # drop (equal episodes per seed) that the NBT point clips at 0
+                std = _std([p[s][0] - p[s][1] for p in per_seed if s in p])
                 row.append(f"{100 * per_suite[s]:.1f}" + (f" ±{100 * std:.1f}" if std else ""))
                 summary.setdefault(method, {}).setdefault("nbt", []).append(per_suite[s])
             present = [c for c in cells if c.n]
