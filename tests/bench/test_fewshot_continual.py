@@ -144,7 +144,7 @@ def test_the_continual_table_reports_nbt_and_avg_sr_of_hand_made_results(tmp_pat
     # (std 35.4); Avg SR = (75 + 25 + 50) / 3 = 50.0. arfm: G 50 -> 75: NBT 0; Avg SR 58.3.
     assert "| fm | 75.0 [40.9, 92.9] ±35.4 | 25.0 [7.1, 59.1] ±0.0 | 50.0" in text
     assert "| 50.0 ±35.4 | 50.0 |" in text
-    assert "| arfm |" in text and "| 0.0 | 58.3 |" in text
+    assert "| arfm |" in text and "| 0.0 ±0.0 | 58.3 |" in text  # both seeds gained 25
     assert "| fm | 50.0 | 50.0 |" in text and "| arfm | 0.0 | 58.3 |" in text
     # arfm − fm: Avg SR +8.3, NBT −50.0, each with the seed bootstrap's interval
     from arfm.bench.report import points

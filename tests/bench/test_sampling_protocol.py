@@ -344,11 +344,31 @@ def test_keeping_one_seed_or_arm_at_a_time_adds_it_to_the_kept_tables(tmp_path):
     assert (pooled["fm"]["0"]["successes"], pooled["fm"]["0"]["n"]) == (3, 8)  # 1/4 + 2/4
     assert pooled["fm_oracle"]["0"]["seed_srs"] == [1.0] and "fm-sample-episode-T1" not in pooled
     assert "seeds 0, 1" in (kept / "tables.md").read_text().splitlines()[0]
-    # a run of every arm makes them the tables of every arm
+    # a run of every arm makes them the tables of every arm; one of some --methods keeps the
+    # methods the tables had
     keep_results(BenchConfig("sampling", "ci", (1,), str(out)), kept)
     config, pooled = recorded()
     assert config["arms"] == [] and "fm-sample-episode-T1" in pooled
-    # a kept folder of another protocol is refused before anything is copied
-    other = BenchConfig("perturbation", "ci", (0,), str(out))
-    with pytest.raises(ValueError, match="holds the tables of --protocol sampling --preset ci"):
-        check_keep(other, kept)
+    keep_results(BenchConfig("sampling", "ci", (0,), str(out), methods=("fm_adv",)), kept)
+    config, pooled = recorded()
+    assert "fm" in config["methods"] and "fm-sample-episode-T1" in pooled
+    # a kept folder of another protocol or suite is refused, and nothing in it changes
+    before = {p: p.read_bytes() for p in kept.rglob("*") if p.is_file()}
+    with pytest.raises(ValueError, match="--protocol sampling, not perturbation"):
+        keep_results(BenchConfig("perturbation", "ci", (0,), str(out)), kept)
+    assert {p: p.read_bytes() for p in kept.rglob("*") if p.is_file()} == before
+    from arfm import config as cfg_io
+
+    objects = tmp_path / "object"
+    recorded_object = BenchConfig("sampling", "state-go4k", (0,), str(objects), suite="object")
+    objects.mkdir()
+    (objects / "results.json").write_text(json.dumps({"config": cfg_io.to_dict(recorded_object)}))
+    goal = BenchConfig("sampling", "state-go4k", (0,), str(out), suite="goal")
+    with pytest.raises(ValueError, match="suites object, not goal"):
+        check_keep(goal, objects)
+    # a results.json whose seeds are no integers is named, not a traceback
+    data = json.loads((kept / "results.json").read_text())
+    data["config"]["seeds"] = "0,1"
+    (kept / "results.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="records no bench configuration this arfm reads"):
+        check_keep(BenchConfig("sampling", "ci", (0,), str(out)), kept)

@@ -448,8 +448,8 @@ def tables(spec: Spec, results: dict) -> str:
         "SR in percent at σ = 0.1 over all seeds' evaluation episodes, 95% Wilson interval, ± the "
         "standard deviation between training seeds. NBT (percentage points): max(0, the drop "
         "SR_i − SR_i^T of the pooled SRs), ± the standard deviation over seeds of each seed's "
-        "drop, not clipped (a seed that gained counts below 0); Avg SR: the mean of the row's "
-        "SR cells.\n"
+        "drop, not clipped (a seed that gained counts below 0; with equal episodes per seed "
+        "their mean is the pooled drop); Avg SR: the mean of the row's SR cells.\n"
     ]
     summary: dict[str, dict[str, list[float]]] = {}
     for seq in spec.sequences:
@@ -473,7 +473,8 @@ def tables(spec: Spec, results: dict) -> str:
                 # the spread of the drop itself, unclipped: its mean over seeds is the pooled
                 # drop (equal episodes per seed) that the NBT point clips at 0
                 std = _std([p[s][0] - p[s][1] for p in per_seed if s in p])
-                row.append(f"{100 * per_suite[s]:.1f}" + (f" ±{100 * std:.1f}" if std else ""))
+                spread = "" if std is None else f" ±{100 * std:.1f}"  # None: one seed
+                row.append(f"{100 * per_suite[s]:.1f}{spread}")
                 summary.setdefault(method, {}).setdefault("nbt", []).append(per_suite[s])
             present = [c for c in cells if c.n]
             avg = sum(c.sr for c in present) / len(present) if present else None

@@ -102,7 +102,8 @@ def write_tables(cfg: BenchConfig, seconds: float | None, arms: bool = False) ->
 
 def check_keep(cfg: BenchConfig, dest: Path) -> None:
     """Refuse a --keep folder that is --out itself, or that holds the tables of another
-    protocol or preset (:func:`kept_config`), before any work."""
+    protocol, preset, suite or sequence (:func:`kept_config`): before any work, and again
+    before each copy into it."""
     if Path(dest).resolve() == Path(cfg.out).resolve():
         raise ValueError(f"--keep {dest} is the bench's --out; name another folder")
     kept_config(cfg, dest)
@@ -123,37 +124,52 @@ def keep_results(cfg: BenchConfig, dest: Path, arms: bool = False) -> Path:
 
 def kept_config(cfg: BenchConfig, dest: Path, arms: bool = False) -> BenchConfig:
     """The configuration of ``dest``'s tables after a --keep of ``cfg`` into it: ``cfg``'s at
-    ``dest``, with the seeds that ``dest``'s results.json already records joined in. Arms, for
-    a protocol whose tables list the arms they have (sampling): a new ``dest`` gets every arm,
-    or with ``arms`` (``--report_only --arms``) those of ``cfg``; a ``dest`` of some arms gets
-    those and ``cfg``'s (every arm where either has all). A long run kept one seed or arm at a
-    time so adds each to the kept tables instead of narrowing them to the last one. A ``dest``
-    whose tables are of another protocol or preset is refused."""
+    ``dest``, with the seeds and --methods that ``dest``'s results.json already records joined
+    in. Arms, for a protocol whose tables list the arms they have (sampling): a new ``dest``
+    gets every arm, or with ``arms`` (``--report_only --arms``) those of ``cfg``; a ``dest`` of
+    some arms gets those and ``cfg``'s (every arm where either has all). A long run kept one
+    seed, method or arm at a time so adds each to the kept tables instead of narrowing them to
+    the last one. A ``dest`` whose tables are of another protocol, preset, suite or stage
+    sequence is refused."""
     cfg = dataclasses.replace(cfg, out=str(Path(dest)))
     path = Path(dest) / "results.json"
     if not path.is_file():
         keep_arms = arms and cfg.definition.arm_tables
         return cfg if keep_arms else dataclasses.replace(cfg, arms=())
+    from arfm.bench.config import BenchConfig
+
     try:
-        recorded = json.loads(path.read_text())["config"]
-        protocol, preset = recorded["protocol"], recorded["preset"]
-        seeds, recorded_arms = tuple(recorded["seeds"]), tuple(recorded.get("arms") or ())
+        recorded = cfg_io.from_dict(BenchConfig, json.loads(path.read_text())["config"])
+        seeds = tuple(int(s) for s in recorded.seeds)
     except (ValueError, KeyError, TypeError) as err:
         raise ValueError(
-            f"--keep {dest}: its results.json records no bench configuration ({err}); name "
-            "another folder, or move that results.json away"
+            f"--keep {dest}: its results.json records no bench configuration this arfm reads "
+            f"({err}); name another folder, or move that results.json away"
         ) from err
-    if (protocol, preset) != (cfg.protocol, cfg.preset):
+    theirs, ours = _table_shape(recorded), _table_shape(cfg)
+    if theirs != ours:
+        differ = "; ".join(f"{k} {theirs[k]}, not {ours[k]}" for k in ours if theirs[k] != ours[k])
         raise ValueError(
-            f"--keep {dest} holds the tables of --protocol {protocol} --preset {preset}, not "
-            f"of --protocol {cfg.protocol} --preset {cfg.preset}; name another folder"
+            f"--keep {dest} holds the tables of another run ({differ}); name another folder"
         )
-    joined = tuple(sorted({*seeds, *cfg.seeds}))
-    if cfg.definition.arm_tables and recorded_arms and cfg.arms:
-        both = (*recorded_arms, *(a for a in cfg.arms if a not in recorded_arms))
+    methods = (*recorded.methods, *(m for m in cfg.methods if m not in recorded.methods))
+    if cfg.definition.arm_tables and recorded.arms and cfg.arms:
+        both = (*recorded.arms, *(a for a in cfg.arms if a not in recorded.arms))
     else:
         both = ()
-    return dataclasses.replace(cfg, seeds=joined, arms=both)
+    return dataclasses.replace(
+        cfg, seeds=tuple(sorted({*seeds, *cfg.seeds})), methods=methods, arms=both
+    )
+
+
+def _table_shape(cfg: BenchConfig) -> dict[str, str]:
+    """What fixes the layout of a bench's tables: protocol, preset, suites, stage sequences."""
+    return {
+        "--protocol": cfg.protocol,
+        "--preset": cfg.preset,
+        "suites": ",".join(cfg.suites),
+        "sequences": ",".join(cfg.sequences or cfg.scale.continual),
+    }
 
 
 def copy_records(cfg: BenchConfig, dest: Path) -> list[Path]:

@@ -96,7 +96,7 @@ class LabelConfig:
     """What ``arfm label`` computes and how (docs/rewards.md, docs/algorithm.md)."""
 
     camera_main: str | None = "auto"
-    """Main (agent-view) camera key; auto = the layout's default (Meta-World corner, LIBERO image), else the first camera not named like a wrist camera, one named front, top, main, ... first (docs/rewards.md); none = leave its components out."""
+    """Main (agent-view) camera key; auto = the layout's default (Meta-World corner, LIBERO image), else the first camera not named like a wrist camera, one with a word of its name starting front, top, main, ... first (docs/rewards.md); none = leave its components out."""
     camera_wrist: str | None = "auto"
     """Wrist/gripper camera key; auto = the layout's default (Meta-World gripperPOV, LIBERO image2), else the first camera whose name contains wrist, gripper or hand; none = leave its components out."""
     joints: str | None = "auto"

@@ -43,8 +43,8 @@ WRIST_WORDS = ("wrist", "gripper", "hand")
 (anywhere in it: cam_rightwrist, handeye)."""
 MAIN_WORDS = ("front", "main", "top", "agentview", "high", "overhead", "scene", "image")
 """Names of third-person views: the main camera is the first non-wrist camera with a word of
-its name (split at anything not a letter or digit) that starts with one of these (top_down,
-frontview; not laptop or desktop)."""
+its name (:func:`_word_start`) that starts with one of these (top_down, frontview, cameraFront;
+not laptop or desktop)."""
 GRIPPER_WORD = "gripper"
 MAX_GRIPPERS = 2
 """More action names with "gripper" than this are a pose (gripper_x, ...), not gripper commands."""
@@ -241,8 +241,11 @@ def _word(key: str, words: Sequence[str]) -> str | None:
 
 
 def _word_start(key: str, words: Sequence[str]) -> str | None:
-    """The first of ``words`` that a word of the key's name starts with (cam_high -> high)."""
-    parts = re.split(r"[^a-z0-9]+", _name(key))
+    """The first of ``words`` that a word of the key's name starts with: the name split at
+    anything not a letter or digit and before a capital that starts a word (cam_high, topDown,
+    RGBFront -> cam/high, top/down, rgb/front)."""
+    name = key.rsplit(".", 1)[-1]
+    parts = [p.lower() for p in re.findall(r"[A-Z]+(?![a-z])|[A-Z]?[a-z0-9]+", name)]
     return next((w for w in words if any(part.startswith(w) for part in parts)), None)
 
 
