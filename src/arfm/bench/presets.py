@@ -145,7 +145,7 @@ BENCH_PRESETS: dict[str, BenchPreset] = {
         # the ablation where the bench setting makes it informative (docs/benchmark.md,
         # "Bench presets"): a decade either side of BENCH_LAM (below 5e-3 alpha* sits at its
         # floor and arfm is fm, measured), auto at the calibration's and the default target,
-        # and M from one bisection step (which cost 18 points) to the default 20
+        # and M from one bisection step to the default 20
         ablation_lambdas=(1.0, BENCH_LAM, 100.0),
         ablation_targets=(0.37, 0.8),
         ablation_iters=(1, 5, 20),

@@ -153,8 +153,7 @@ METHODS: dict[str, MethodSpec] = {
 METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
 """The built-in methods (:func:`method_names` also lists those registered later)."""
 PAPER_METHODS: tuple[str, ...] = ("fm", "fm_oracle", "rwr", "arfm", "reinbot")
-"""The paper's comparison (pi0's fm, RWR, ReinboT, ARFM) and the oracle reference: what `arfm
-demo` trains unless told otherwise."""
+"""The paper's comparison (pi0's fm, RWR, ReinboT, ARFM) and the oracle reference."""
 
 
 def register(spec: MethodSpec) -> None:

@@ -129,7 +129,8 @@ def _check_same_config(out: Path, config: TrainConfig, saved: TrainConfig, state
         diffs = [f"--{k} ({was[k]!r} in the run, {now[k]!r} now)" for k in was if was[k] != now[k]]
         raise TrainingError(
             f"--resume: {'; '.join(diffs)} differ from the run in {out}; only --steps "
-            f"may change (its configuration is in {out / ckpt_io.CONFIG_FILE})"
+            f"and the tracker options may change (its configuration is in "
+            f"{out / ckpt_io.CONFIG_FILE})"
         )
 
 

@@ -3,8 +3,8 @@
 The demo's architecture (0.54M parameters) and peak learning rate (3e-4 after 100 warm-up
 steps), then a *flat* learning rate and an EMA of the weights (decay 0.999, warmed up) that
 evaluation uses: the settings of ``benchmarks/learning_curve.py``, under which the checkpoint at
-step s is a run of s steps, so the length chosen from the curve is the length the bench trains
-(8000), and a run can be lengthened later on --resume with an unchanged configuration.
+step s is a run of s steps, so a length chosen from the curve is a run of that length (8000
+here; the bench presets set their own, BENCH_STEPS), and a run can be lengthened later on --resume with an unchanged configuration.
 """
 
 import dataclasses
