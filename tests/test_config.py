@@ -80,6 +80,19 @@ def test_unknown_keys_in_saved_configs_are_refused():
         cfg_io.from_dict(TrainConfig, data)
 
 
+def test_a_saved_config_of_the_wrong_shape_is_a_value_error_naming_the_section():
+    data = cfg_io.to_dict(TrainConfig())
+    with pytest.raises(ValueError, match="TrainConfig: expected a JSON object, got list"):
+        cfg_io.from_dict(TrainConfig, [1])
+    with pytest.raises(ValueError, match="RunConfig: expected a JSON object, got list"):
+        cfg_io.from_dict(TrainConfig, {**data, "run": [1]})
+    with pytest.raises(ValueError, match=r"RunConfig: .*'<' not supported"):  # met by a check
+        cfg_io.from_dict(TrainConfig, {**data, "run": {**data["run"], "steps": "abc"}})
+    tasks = {**data["data"], "tasks": 3}
+    with pytest.raises(ValueError, match=r"DataConfig.tasks: expected a list, got 3"):
+        cfg_io.from_dict(TrainConfig, {**data, "data": tasks})
+
+
 def test_train_cli_shortcuts_and_dotted_options_override_the_preset():
     parser = argparse.ArgumentParser()
     add_arguments(parser)

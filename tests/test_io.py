@@ -98,3 +98,36 @@ def test_temporaries_that_killed_writers_left_are_cleared(tmp_path):
     io.atomic_write_text(tmp_path / "plot.png", "done")
     assert (tmp_path / "plot.png").read_text() == "done"
     assert not dead.exists() and live.exists() and other.exists()
+
+
+def test_read_json_object_names_a_damaged_or_foreign_file(tmp_path):
+    good = tmp_path / "good.json"
+    good.write_text('{"a": 1}')
+    assert io.read_json_object(good) == {"a": 1}
+    for name, text, why in (
+        ("list.json", "[1]", "holds a JSON list, not an object"),
+        ("bad.json", "{bad", "is not valid JSON"),
+        ("bytes.json", None, "is not valid JSON"),
+    ):
+        path = tmp_path / name
+        if text is None:
+            path.write_bytes(b"\xff\xfe{")
+        else:
+            path.write_text(text)
+        with pytest.raises(ValueError, match=why) as err:
+            io.read_json_object(path)
+        assert str(path) in str(err.value)
+
+
+def test_the_readers_of_a_checkpoint_and_a_collection_name_their_damaged_file(tmp_path):
+    from arfm.data.episodes import COLLECTION_FILE
+    from arfm.rewards.profiles import load_collection
+    from arfm.train.policy import load_pretrained
+
+    (tmp_path / "config.json").write_text("[1]")
+    with pytest.raises(ValueError, match=r"config\.json holds a JSON list"):
+        load_pretrained(tmp_path)
+    (tmp_path / COLLECTION_FILE).parent.mkdir(parents=True, exist_ok=True)
+    (tmp_path / COLLECTION_FILE).write_text('{"episodes": ')
+    with pytest.raises(ValueError, match=r"arfm_collection\.json is not valid JSON"):
+        load_collection(tmp_path)

@@ -36,5 +36,8 @@ def test_check_writable_names_the_folder(tmp_path):
     assert (tmp_path / "new").is_dir() and list((tmp_path / "new").iterdir()) == []
     blocker = tmp_path / "file"
     blocker.write_text("")
-    with pytest.raises(OutputNotWritable, match=r"cannot write results into .*file/sub"):
+    with pytest.raises(OutputNotWritable, match=r"cannot write results into .*file/sub: .*file is"):
         check_writable(blocker / "sub", "results")
+    with pytest.raises(OutputNotWritable, match=r"file is a file, not a folder"):
+        check_writable(blocker, "results")
+    assert blocker.read_text() == ""

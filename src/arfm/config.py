@@ -287,7 +287,10 @@ def to_dict(config: object) -> dict[str, Any]:
 
 
 def from_dict[T](cls: type[T], data: dict[str, Any]) -> T:
-    """Build a nested config from ``to_dict`` output; unknown keys raise ValueError."""
+    """Build a nested config from ``to_dict`` output; unknown keys, a section that is no JSON
+    object and a value of the wrong kind raise ValueError."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__}: expected a JSON object, got {type(data).__name__}")
     hints = _resolved_types(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
@@ -299,7 +302,12 @@ def from_dict[T](cls: type[T], data: dict[str, Any]) -> T:
         if _is_config(tp):
             kwargs[name] = from_dict(tp, value)
         elif typing.get_origin(tp) is tuple:
+            if not isinstance(value, list | tuple):
+                raise ValueError(f"{cls.__name__}.{name}: expected a list, got {value!r}")
             kwargs[name] = tuple(value)
         else:
             kwargs[name] = value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except TypeError as err:  # a value of another kind than the field's, met by a check
+        raise ValueError(f"{cls.__name__}: {err}") from None

@@ -91,6 +91,25 @@ def atomic_write_json(path: str | Path, data) -> None:
     atomic_write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
+def read_json_object(path: str | Path) -> dict:
+    """The JSON object that the file ``path`` holds; a ValueError naming the file where it is not
+    valid JSON or holds another JSON value than an object (a damaged or foreign file)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(
+            f"{path} is not valid JSON ({err}): the file is damaged; restore it from a copy, or "
+            "write it again with the command that made it"
+        ) from None
+    if not isinstance(data, dict):
+        raise ValueError(
+            f"{path} holds a JSON {type(data).__name__}, not an object: it is damaged or not the "
+            "file arfm wrote; restore it, or write it again with the command that made it"
+        )
+    return data
+
+
 class OutputNotWritable(ValueError):
     """A command's output folder cannot be written; raised before the work starts."""
 
@@ -99,6 +118,12 @@ def check_writable(folder: str | Path, what: str) -> None:
     """Raise :class:`OutputNotWritable` unless a file can be created in ``folder`` (made if
     missing). ``what`` says what would be written there, for the message."""
     folder = Path(folder)
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise OutputNotWritable(
+            f"cannot write {what} into {folder}: {existing} is a file, not a folder; choose "
+            "another output"
+        )
     probe = folder / f".arfm-write-check.{os.getpid()}"
     try:
         folder.mkdir(parents=True, exist_ok=True)

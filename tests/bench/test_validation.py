@@ -15,6 +15,8 @@ from arfm.cli import main
         (["--noise", "0,2"], "noise must be sigmas in [0, 1]"),
         (["--eval_episodes_per_task", "0"], "eval_episodes_per_task must be >= 1"),
         (["--jobs", "-1"], "jobs must be >= 0 (0: one per core)"),
+        (["--methods", "fm,fm"], "methods: fm is given twice"),
+        (["--n_action_steps", "999"], "--n_action_steps 999 exceeds the horizon of preset"),
     ],
 )
 def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, message):
@@ -34,6 +36,8 @@ def test_demo_refuses_a_bad_option_before_any_work(tmp_path, capsys, args, messa
         (["--seeds", ""], "--seeds needs at least one seed"),
         (["--lam", "-1"], "lam must be a finite number > 0"),
         (["--jobs", "-2"], "--jobs must be >= 0 (0: one per core)"),
+        (["--seeds", "1,1"], "--seeds: 1 is given twice"),
+        (["--methods", "fm,fm"], "--methods: fm is given twice"),
     ],
 )
 @pytest.mark.parametrize("mode", [["--dry_run"], []])

@@ -192,6 +192,9 @@ def test_bad_inputs_are_refused_before_anything_is_written(labelled, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bare", "taken"]  # no partial folder
     with pytest.raises(ValueError, match="scale"):
         ResampleConfig(scale=-1.0)
+    ResampleConfig(scale=64)
+    with pytest.raises(ValueError, match=r"scale must be auto or a number in \(0, 64\]"):
+        ResampleConfig(scale=1e9)  # a typo that would fill the disk
     with pytest.raises(ValueError, match="sampling_target_share"):
         ResampleConfig(sampling_target_share=0.0)
     with pytest.raises(ValueError, match="no scale up to 64 comes within --tolerance"):

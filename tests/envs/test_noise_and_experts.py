@@ -36,7 +36,8 @@ def test_zero_sigma_is_the_identity_and_draws_nothing():
 
 
 def test_bad_sigma_is_refused():
-    for bad in (-0.1, float("nan"), float("inf")):
+    check_sigma(1.0)
+    for bad in (-0.1, float("nan"), float("inf"), 1.5, 1e9):
         with pytest.raises(ValueError, match="sigma"):
             check_sigma(bad)
 

@@ -126,3 +126,31 @@ def test_a_trained_policy_checkpoint_runs_in_the_runner(tmp_path, method):
     # 7 steps in chunks of n_action_steps = 3 (the policy's own setting): calls at 0, 3, 6.
     assert run["eval/n_episodes"] == 4 and run["eval/policy_calls"] == 3
     assert run["eval/env_steps"] == 4 * 7
+    if method == "fm":
+        # more actions per chunk than the policy's own 3, up to its horizon 6: calls at 0 and 5
+        argv = [*args, "--max_steps", "7", "--n_action_steps", "5", "--out", str(tmp_path / "5")]
+        assert main(argv) == 0
+        (run,) = json.loads((tmp_path / "5" / "eval.json").read_text())["runs"]
+        assert run["eval/policy_calls"] == 2
+        argv = [*args, "--n_action_steps", "7", "--out", str(tmp_path / "7")]
+        assert main(argv) == 2
+        assert not (tmp_path / "7" / "eval.json").exists()
+
+
+def test_a_device_torch_cannot_use_here_is_refused_by_name(monkeypatch):
+    import torch
+
+    from arfm.eval.loaders import torch_device
+
+    assert torch_device("cpu") == "cpu"
+    with pytest.raises(ValueError, match="--device bogus: not a torch device"):
+        torch_device("bogus")
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 0)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert torch_device("auto") == "cpu"
+    with pytest.raises(ValueError, match="--device cuda: this machine has no CUDA GPU"):
+        torch_device("cuda")
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    assert torch_device("cuda:0") == "cuda:0"
+    with pytest.raises(ValueError, match="has 1 CUDA GPU"):
+        torch_device("cuda:1")

@@ -267,6 +267,10 @@ def test_short_episodes_missing_actions_and_unknown_keys_are_refused(tmp_path):
         label_dataset(ok, quick(joints="observation.images.corner"))
     with pytest.raises(DatasetError, match="--success: unknown key"):
         label_dataset(ok, quick(success="next.win"))
+    with pytest.raises(
+        DatasetError, match=r"--success observation\.joints is float32 \[\d+\], not"
+    ):
+        label_dataset(ok, quick(success="observation.joints"))
     _assert_nothing_written(ok)
 
 

@@ -11,7 +11,7 @@ from typing import Literal
 from arfm.bench.presets import BENCH_PRESETS, BenchPreset
 from arfm.bench.protocol import Entry, Protocol
 from arfm.bench.registry import PROTOCOLS
-from arfm.objectives.registry import check_methods
+from arfm.objectives.registry import check_methods, check_unique
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,9 @@ class BenchConfig:
             )
         if not self.seeds:
             raise ValueError("--seeds needs at least one seed, e.g. 0,1,2")
+        check_unique(self.seeds, "--seeds")
+        check_unique(self.arms, "--arms")
+        check_unique(self.sequences, "--sequences")
         if self.jobs < 0:
             raise ValueError(f"--jobs must be >= 0 (0: one per core), got {self.jobs}")
         if not self.methods:

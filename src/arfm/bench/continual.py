@@ -29,7 +29,6 @@ mean of every SR the sequence's table shows, as in the paper's table.
 from __future__ import annotations
 
 import functools
-import json
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -50,6 +49,7 @@ from arfm.bench.report import (
     read_seeds,
 )
 from arfm.eval.metrics import negative_backward_transfer
+from arfm.io import read_json_object
 from arfm.objectives.registry import method_names
 
 if TYPE_CHECKING:
@@ -245,7 +245,7 @@ def _collected_per_task(data: Path) -> int | None:
     path = data / COLLECTION_FILE
     if not path.is_file():
         return None
-    return int(json.loads(path.read_text())["episodes_per_task"])
+    return int(read_json_object(path)["episodes_per_task"])
 
 
 def plan(spec: Spec) -> list[dict]:

@@ -17,7 +17,6 @@ what is missing and ``--dry_run`` lists what would run.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -36,7 +35,7 @@ from arfm.bench.report import (
 )
 from arfm.data.episodes import COLLECTION_FILE
 from arfm.data.labels import LABELS_FILE
-from arfm.io import atomic_write_json, atomic_write_text, check_writable
+from arfm.io import atomic_write_json, atomic_write_text, check_writable, read_json_object
 from arfm.locks import OutputLock
 
 if TYPE_CHECKING:
@@ -139,7 +138,7 @@ def kept_config(cfg: BenchConfig, dest: Path, arms: bool = False) -> BenchConfig
     from arfm.bench.config import BenchConfig
 
     try:
-        recorded = cfg_io.from_dict(BenchConfig, json.loads(path.read_text())["config"])
+        recorded = cfg_io.from_dict(BenchConfig, read_json_object(path)["config"])
         seeds = tuple(int(s) for s in recorded.seeds)
     except (ValueError, KeyError, TypeError) as err:
         raise ValueError(
@@ -358,7 +357,7 @@ def refuse_other_lengths(cfg: BenchConfig, summaries: Sequence[tuple[str, Path]]
     other = []
     for label, path in summaries:
         if path.is_file():
-            trained = json.loads(path.read_text()).get("steps")
+            trained = read_json_object(path).get("steps")
             if trained is not None and trained != steps:
                 other.append(f"{label}: {trained}")
     if other:
@@ -433,7 +432,7 @@ def summarise_run(
     (a training in progress, e.g. while a --report_only reads the folder: its summary would
     stand for the finished run)."""
     if path.is_file():
-        return json.loads(path.read_text())
+        return read_json_object(path)
     if not (run / "train_log.jsonl").is_file():
         return None
     if steps is not None and not stages.trained(run, steps):

@@ -5,7 +5,6 @@ evaluation JSONs), so that a report rebuilt from a results/ copy says the same."
 
 from __future__ import annotations
 
-import json
 import shlex
 import statistics
 from collections import Counter
@@ -14,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm.bench.scored import copied_from
+from arfm.io import read_json_object
 from arfm.machine import machine_text
 
 if TYPE_CHECKING:
@@ -73,7 +73,7 @@ def section(
             f"; {_span([c['n'] for c in found])} evaluation episodes per cell "
             f"({cfg.definition.cell}, its seeds pooled; {_span(per_seed)} per seed)"
         )
-    records = [json.loads(p.read_text()) for p in summaries]
+    records = [read_json_object(p) for p in summaries]
     if records:
         steps = [r["steps"] for r in records]
         estimated = [r for r in records if "train_seconds" not in r]
@@ -98,7 +98,7 @@ def section(
                 "their summaries)"
             )
         lines.append(text)
-    evals = [json.loads(p.read_text()) for p in evaluations]
+    evals = [read_json_object(p) for p in evaluations]
     played = [e for e in evals if not copied_from(e)]
     timed = [e["eval/seconds"] for e in played if "eval/seconds" in e]
     copies = len(evals) - len(played)
@@ -142,7 +142,7 @@ def remaining(root: Path, items: Sequence[dict], steps: int) -> str | None:
     per_step, per_eval = [], []
     for path in sorted(root.glob("eval/**/*.json")):
         try:
-            record = json.loads(path.read_text())
+            record = read_json_object(path)
         except (OSError, ValueError):
             continue
         if not isinstance(record, dict):

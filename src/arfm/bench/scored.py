@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arfm.bench.twins import hash_file, relative
+from arfm.io import read_json_object
 
 if TYPE_CHECKING:
     from arfm.eval.config import RunnerConfig
@@ -200,6 +201,6 @@ def _evaluation_files(folder: Path):
 
 def _read(path: Path) -> dict | None:
     with contextlib.suppress(OSError, ValueError):
-        result = json.loads(path.read_text())
+        result = read_json_object(path)
         return result if isinstance(result, dict) else None
     return None

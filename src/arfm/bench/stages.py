@@ -30,7 +30,7 @@ from arfm.bench.presets import (
 from arfm.bench.report import read_result
 from arfm.config import differences
 from arfm.core.settings import AlphaSolverConfig
-from arfm.io import atomic_write_json
+from arfm.io import atomic_write_json, read_json_object
 from arfm.objectives.registry import check_methods
 from arfm.rewards.config import label_settings
 
@@ -141,7 +141,7 @@ def check_collection(cfg: PipelineConfig, data: Path) -> None:
     from arfm.data.episodes import COLLECTION_FILE
     from arfm.envs.suites import resolve_tasks
 
-    record = json.loads((data / COLLECTION_FILE).read_text())
+    record = read_json_object(data / COLLECTION_FILE)
     wanted = {
         "suite": cfg.suite,
         "tasks": list(resolve_tasks(cfg.suite, cfg.tasks or None)),
@@ -198,7 +198,13 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
     if (root / "data" / COLLECTION_FILE).is_file():
         check_collection(cfg, root / "data")
     for method in cfg.methods:
-        train_config(cfg, root / "data", method, root / "runs" / method)
+        policy = train_config(cfg, root / "data", method, root / "runs" / method).policy
+        if cfg.n_action_steps is not None and cfg.n_action_steps > policy.horizon:
+            raise ValueError(
+                f"--n_action_steps {cfg.n_action_steps} exceeds the horizon of preset "
+                f"{cfg.preset}'s policy ({policy.horizon} actions per chunk); give at most "
+                f"{policy.horizon}"
+            )
     runner_config(cfg)
 
 
@@ -247,7 +253,7 @@ def stage_label(cfg: PipelineConfig, data: Path, settings: dict | None = None) -
         say(f"labelling every frame (reward preset {wanted.reward.preset}: 13 dense components, "
             "return-to-go, R*)")  # fmt: skip
         label_dataset(data, wanted)
-    return json.loads((data / SUMMARY_FILE).read_text())
+    return read_json_object(data / SUMMARY_FILE)
 
 
 class StaleLabels(ValueError):
@@ -276,7 +282,7 @@ def suite_label_settings(
     what its runs trained on is not known for sure."""
     record = evaluated / LABELS_RECORD
     if record.is_file():
-        settings = json.loads(record.read_text())["settings"]
+        settings = read_json_object(record)["settings"]
         today = wanted_label_settings(base)
         changed = differences(settings, today)
         if changed:
@@ -426,7 +432,7 @@ def evaluate_run(cfg: PipelineConfig, run: Path, paths: dict[float, Path]) -> di
             found[sigma] = read_result(paths[sigma])
             todo.remove(sigma)
     if todo:
-        adapter, _ = load_adapter(run, seed=cfg.seed)
+        adapter, _ = load_adapter(run, seed=cfg.seed, n_action_steps=cfg.n_action_steps)
         with Runner(config) as runner:
             for sigma in todo:
                 say(f"eval {run} at noise {sigma:g}")

@@ -27,11 +27,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import json
 import os
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from arfm.io import read_json_object
 
 if TYPE_CHECKING:
     from arfm.train.config import TrainConfig
@@ -73,7 +74,7 @@ def write_record(run: Path, dataset_fingerprint: str, labels: str | None) -> Non
 
 def read_record(run: Path) -> dict | None:
     with contextlib.suppress(OSError, ValueError):
-        record = json.loads((Path(run) / RECORD).read_text())
+        record = read_json_object(Path(run) / RECORD)
         return record if isinstance(record, dict) else None
     return None
 
@@ -112,7 +113,7 @@ class Finished:
                 if record is None:
                     continue
                 with contextlib.suppress(OSError, ValueError):
-                    raw = json.loads((folder / CONFIG_FILE).read_text())
+                    raw = read_json_object(folder / CONFIG_FILE)
                     if isinstance(raw, dict):
                         self._found.append((folder, raw, record))
         return self._found
@@ -262,7 +263,7 @@ def link_twin(twin: Path, out: Path, config: TrainConfig, root: Path) -> None:
 def twin_of(run: Path) -> str | None:
     """The run that trained the linked run ``run`` (None: ``run`` trained itself)."""
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-        return str(json.loads((Path(run) / TWIN_FILE).read_text())["run"])
+        return str(read_json_object(Path(run) / TWIN_FILE)["run"])
     return None
 
 

@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from arfm.data.episodes import DatasetMeta, open_dataset, read_columns
-from arfm.io import atomic_write
+from arfm.io import atomic_write, read_json_object
 
 if TYPE_CHECKING:  # torch is imported where tensors are made: the file names here need none
     import torch
@@ -87,7 +87,7 @@ def dataset_fingerprint(dataset: DatasetMeta | str | Path) -> str:
 def _fingerprint(root: str, stats: tuple, episodes: tuple, tasks: tuple, n_data: int) -> str:
     base = Path(root)
     digest = hashlib.sha256()
-    info = json.loads((base / "meta" / "info.json").read_text())
+    info = read_json_object(base / "meta" / "info.json")
     head = {"info": info, "tasks": tasks, "episodes": episodes}
     digest.update(json.dumps(head, sort_keys=True, separators=(",", ":")).encode())
     for i, (name, size, _) in enumerate(stats[1:]):

@@ -40,7 +40,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from arfm.data import reindex
-from arfm.data.config import ResampleConfig
+from arfm.data.config import MAX_SCALE, ResampleConfig
 from arfm.data.episodes import (
     COLLECTION_FILE,
     DatasetError,
@@ -51,9 +51,10 @@ from arfm.data.episodes import (
 )
 from arfm.data.labels import LabelTable
 from arfm.data.reindex import Placed
+from arfm.io import read_json_object
 
 RESAMPLE_FILE = "meta/arfm_resample.json"
-MAX_AUTO_SCALE = 64
+MAX_AUTO_SCALE = MAX_SCALE
 """scale auto: the largest scale tried (a tolerance it does not meet is refused)."""
 ROWS_PER_DATA_FILE = 1_000_000
 """Frames per written data file at most (LeRobot's own writer splits by size; so does this,
@@ -201,7 +202,7 @@ def _resample(source: Path, out: Path, cfg: ResampleConfig, progress: bool) -> R
     tmp = out.parent / f".{out.name}.incomplete-{os.getpid()}"  # cleared with the stale ones
     try:
         (tmp / "meta").mkdir(parents=True)
-        info = json.loads((source / "meta" / "info.json").read_text())
+        info = read_json_object(source / "meta" / "info.json")
         with tqdm(
             total=int(copies.sum()), unit="ep", desc="resample", disable=not progress, leave=False
         ) as bar:

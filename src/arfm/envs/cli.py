@@ -11,7 +11,6 @@ Every option is a field of :class:`arfm.envs.collect.CollectConfig`, generated b
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from arfm import config as cfg_io
@@ -19,6 +18,7 @@ from arfm.data.episodes import COLLECTION_FILE
 from arfm.envs.collect import CollectConfig
 from arfm.envs.profiles import PROFILE_INDEX
 from arfm.envs.suites import SUITES
+from arfm.io import read_json_object
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileExistsError, OutputBusyError) as err:
         print(f"arfm collect: error: {err}", file=sys.stderr)
         return 2
-    meta = json.loads((out / COLLECTION_FILE).read_text())
+    meta = read_json_object(out / COLLECTION_FILE)
     _print_summary(meta)
     print(f"wrote {out}")
     return 0

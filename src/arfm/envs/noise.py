@@ -16,10 +16,18 @@ if TYPE_CHECKING:
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0
 
 
+MAX_SIGMA = 1.0
+"""The largest action-noise sigma: actions live in [-1, 1], so a sigma above 1 only makes the
+clipped action a coin toss between the bounds (the paper's levels are at most 0.3)."""
+
+
 def check_sigma(sigma: float) -> None:
-    """Raise a ValueError unless ``sigma`` is a finite number >= 0."""
-    if isinstance(sigma, bool) or not (np.isfinite(sigma) and sigma >= 0):
-        raise ValueError(f"action-noise sigma must be a finite number >= 0, got {sigma!r}")
+    """Raise a ValueError unless ``sigma`` is a number in [0, :data:`MAX_SIGMA`]."""
+    if isinstance(sigma, bool) or not (np.isfinite(sigma) and 0 <= sigma <= MAX_SIGMA):
+        raise ValueError(
+            f"action-noise sigma must be in [0, {MAX_SIGMA:g}] (actions are clipped to [-1, 1]), "
+            f"got {sigma!r}"
+        )
 
 
 def perturb(action: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:

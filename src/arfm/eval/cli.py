@@ -77,7 +77,10 @@ def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str,
     if opts.checkpoint is not None:
         from arfm.eval.loaders import load_checkpoint
 
-        loaded = load_checkpoint(opts.checkpoint, device=opts.device, seed=seed)
+        loaded = load_checkpoint(
+            opts.checkpoint, device=opts.device, seed=seed,
+            n_action_steps=getattr(args, "n_action_steps", None),
+        )  # fmt: skip
         if not hasattr(args, "suite"):
             if loaded.suite is None:
                 raise ValueError(

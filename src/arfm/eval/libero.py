@@ -35,7 +35,7 @@ import numpy as np
 
 from arfm.envs.noise import check_sigma
 from arfm.eval.metrics import wilson_interval
-from arfm.io import atomic_write_text
+from arfm.io import atomic_write_text, read_json_object
 
 INSTALL = (
     'pip install "lerobot[libero]==0.6.1" into arfm\'s environment (robosuite 1.4, mujoco 3.x, '
@@ -155,7 +155,7 @@ def check_reusable(path: Path, checkpoint: str, wanted: dict) -> bool:
         return False
     from arfm.config import differences
 
-    recorded = json.loads(path.read_text())
+    recorded = read_json_object(path)
     theirs = {"checkpoint": recorded.get("checkpoint"), **(recorded.get("settings") or {})}
     mine = {"checkpoint": checkpoint, **wanted}
     differ = [

@@ -36,6 +36,7 @@ from arfm.core.flow import (
     target_velocity,
 )
 from arfm.core.reduce import per_sample_mse
+from arfm.io import read_json_object
 from arfm.policies import tokenizer
 from arfm.policies.normalize import Normalizer
 from arfm.policies.protocol import FlowLoss, camera_images
@@ -353,7 +354,7 @@ class Pi0Mini(nn.Module):
     @classmethod
     def from_pretrained(cls, directory: str | Path, device: str | torch.device = "cpu") -> Pi0Mini:
         directory = Path(directory)
-        payload = json.loads((directory / "config.json").read_text())
+        payload = read_json_object(directory / "config.json")
         if payload.get("policy") != cls.name:
             raise ValueError(
                 f"{directory} holds a {payload.get('policy')!r} policy, not {cls.name}"

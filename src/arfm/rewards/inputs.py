@@ -249,6 +249,14 @@ def _word_start(key: str, words: Sequence[str]) -> str | None:
     return next((w for w in words if any(part.startswith(w) for part in parts)), None)
 
 
+def is_flag(spec: Mapping) -> bool:
+    """Whether a feature holds one bool or number per frame (shape [] or [1]): what a success
+    column is (LeRobot's ``next.success`` is bool [1])."""
+    shape = tuple(spec.get("shape") or ())
+    numeric = spec["dtype"] not in ("image", "video", "string")
+    return numeric and int(np.prod(shape, dtype=np.int64)) == 1
+
+
 def _is_vector(spec: Mapping) -> bool:
     return spec["dtype"] not in ("image", "video", "string", "bool") and len(spec["shape"]) == 1
 
@@ -400,6 +408,14 @@ def _resolve_success(
         if requested not in meta.features:
             raise DatasetError(
                 f"--success: unknown key {requested!r}; the dataset has {sorted(meta.features)}"
+            )
+        if not is_flag(meta.features[requested]):
+            spec = meta.features[requested]
+            flags = [k for k, f in meta.features.items() if is_flag(f) and k not in BOOKKEEPING]
+            raise DatasetError(
+                f"--success {requested} is {spec['dtype']} {list(spec.get('shape') or ())}, not "
+                "one flag per frame (a bool or number of shape [1]); give such a column "
+                f"({', '.join(flags) or 'the dataset has none'}), all, none or --success_file"
             )
         return requested, "--success (an episode succeeds where any frame is true)"
     if collection is not None and all(

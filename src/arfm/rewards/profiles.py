@@ -16,7 +16,6 @@ and also accepts ``profiles`` (a list or a name -> record map), an integer ``pro
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from collections.abc import Mapping
@@ -27,6 +26,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from arfm.data.episodes import COLLECTION_FILE
+from arfm.io import read_json_object
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ def load_collection(root: str | Path) -> Collection | None:
     path = Path(root) / COLLECTION_FILE
     if not path.is_file():
         return None
-    data = json.loads(path.read_text())
+    data = read_json_object(path)
     profiles = _profiles(data.get("corruption_profiles", data.get("profiles")))
     by_index = {int(p.get("index", i)): p for i, p in enumerate(profiles)}
     by_name = {str(p["name"]): p for p in profiles if "name" in p}

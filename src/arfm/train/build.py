@@ -9,7 +9,6 @@ besides its lock.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,6 +16,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from arfm.data.chunks import FrameStore, Selection
+from arfm.io import read_json_object
 from arfm.locks import OutputBusyError, OutputLock
 from arfm.train import checkpoint as ckpt_io
 from arfm.train.config import TrainConfig
@@ -173,7 +173,7 @@ def init_weights(policy, source: str) -> None:
             "a pretrained folder with --policy.path"
         )
     ckpt = ckpt_io.resolve_checkpoint(Path(source))
-    saved = json.loads((ckpt / "config.json").read_text())
+    saved = read_json_object(ckpt / "config.json")
     if saved != policy.pretrained_config():
         raise ValueError(
             f"--run.init_from {source} holds a {saved.get('policy')} policy whose "

@@ -55,7 +55,7 @@ import numpy as np
 import torch
 
 from arfm import config as cfg_io
-from arfm.io import atomic_write_text, pid_alive
+from arfm.io import atomic_write_text, pid_alive, read_json_object
 from arfm.policies.weights import load_into
 from arfm.train.config import TrainConfig
 from arfm.train.policy import load_pretrained
@@ -96,7 +96,7 @@ def load_config(path: Path) -> TrainConfig:
     """A saved run configuration; ValueError naming the file when it is not one (a field this
     version does not have, a bad value)."""
     try:
-        return cfg_io.from_dict(TrainConfig, json.loads(Path(path).read_text()))
+        return cfg_io.from_dict(TrainConfig, read_json_object(Path(path)))
     except ValueError as err:
         raise ValueError(
             f"{path}: {err} (a configuration of another arfm version: see CHANGELOG.md for "
@@ -412,7 +412,7 @@ def _run_config(path: Path) -> TrainConfig | None:
     lerobot-train's own ``train_config.json`` (it has no ``preset`` and ``run`` sections)."""
     if not path.is_file():
         return None
-    payload = json.loads(path.read_text())
+    payload = read_json_object(path)
     if not {"preset", "run"} <= payload.keys():
         return None
     return cfg_io.from_dict(TrainConfig, payload)

@@ -7,12 +7,12 @@ pretrained folder, recognised by the ``arfm_lerobot.json`` beside it.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from arfm.io import read_json_object
 from arfm.objectives.registry import get_method
 from arfm.policies.lerobot.factory import is_lerobot_folder
 from arfm.policies.pi0_mini import Pi0Mini
@@ -55,7 +55,7 @@ def load_pretrained(directory: str | Path, device: str | torch.device = "cpu") -
         from arfm.policies.lerobot.factory import load
 
         return load(directory, device=device)
-    kind = json.loads((directory / "config.json").read_text()).get("policy")
+    kind = read_json_object(directory / "config.json").get("policy")
     if kind not in POLICY_TYPES:
         raise ValueError(
             f"{directory} holds a policy of unknown type {kind!r}; known: {', '.join(POLICY_TYPES)}"

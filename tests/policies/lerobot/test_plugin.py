@@ -255,11 +255,27 @@ def test_cli_prepares_a_folder_for_lerobot_train(tmp_path, capsys):
     src = tmp_path / "pi05_base"
     src.mkdir()
     (src / "config.json").write_text(json.dumps({"type": "pi05"}))
-    assert main(["lerobot-plugin", str(src), str(tmp_path / "dst"), "--labels", "/data"]) == 0
+    (src / "model.safetensors").write_bytes(b"weights")
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "arfm_labels.parquet").write_bytes(b"")
+    assert main(["lerobot-plugin", str(src), str(tmp_path / "dst"), "--labels", str(data)]) == 0
     config = json.loads((tmp_path / "dst" / "config.json").read_text())
-    assert config["type"] == "arfm_pi05" and config["arfm"]["labels"] == "/data"
+    assert config["type"] == "arfm_pi05" and config["arfm"]["labels"] == str(data)
     assert "--policy.path=" in capsys.readouterr().out
-    args = ["--labels", "/data", "--lam", "auto", "--target_ess", "0.7"]
+    # labels that are not there, a source without weights, a DST under a file: named, exit 2
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "config.json").write_text(json.dumps({"type": "pi05"}))
+    for argv, why in (
+        ([str(src), str(tmp_path / "a"), "--labels", str(tmp_path)], "no arfm_labels.parquet"),
+        ([str(bare), str(tmp_path / "b"), "--method", "fm"], "no model.safetensors"),
+        ([str(src), str(bare / "config.json" / "c"), "--method", "fm"], "is a file, not a folder"),
+    ):
+        assert main(["lerobot-plugin", *argv]) == 2
+        assert why in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    args = ["--labels", str(data), "--lam", "auto", "--target_ess", "0.7"]
     assert main(["lerobot-plugin", str(src), str(tmp_path / "auto"), *args]) == 0
     config = json.loads((tmp_path / "auto" / "config.json").read_text())
     assert config["arfm"]["solver"]["lam"] == "auto"

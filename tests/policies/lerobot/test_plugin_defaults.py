@@ -24,12 +24,15 @@ def test_lerobot_routes_default_to_lam_auto(tmp_path):
     src = tmp_path / "pi0_base"
     src.mkdir()
     (src / "config.json").write_text(json.dumps({"type": "pi0"}))
-    assert main(["lerobot-plugin", str(src), str(tmp_path / "dst"), "--labels", "/data"]) == 0
+    (src / "model.safetensors").write_bytes(b"weights")
+    labels = tmp_path / "data"
+    labels.mkdir()
+    (labels / "arfm_labels.parquet").write_bytes(b"")
+    assert main(["lerobot-plugin", str(src), str(tmp_path / "dst"), "--labels", str(labels)]) == 0
     config = json.loads((tmp_path / "dst" / "config.json").read_text())
     assert config["arfm"]["solver"]["lam"] == "auto"
-    assert (
-        main(["lerobot-plugin", str(src), str(tmp_path / "n"), "--labels", "/d", "--lam", "2"]) == 0
-    )
+    argv = ["lerobot-plugin", str(src), str(tmp_path / "n"), "--labels", str(labels), "--lam", "2"]
+    assert main(argv) == 0
     assert json.loads((tmp_path / "n" / "config.json").read_text())["arfm"]["solver"]["lam"] == 2
 
 

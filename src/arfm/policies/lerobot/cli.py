@@ -10,10 +10,12 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.core.settings import LEROBOT_SOLVER
+from arfm.io import check_writable
 from arfm.objectives.registry import get_method, method_names, plugin_method_error
 
 SOLVER = LEROBOT_SOLVER  # the defaults, written once there
@@ -47,6 +49,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_labels_root(root: str) -> None:
+    """Refuse a --labels that is no folder holding ``arfm_labels.parquet``, naming the fix (the
+    path is stored as given and read by lerobot-train, run from the same folder)."""
+    from arfm.data.labels import LABELS_FILE
+
+    if not (Path(root) / LABELS_FILE).is_file():
+        raise FileNotFoundError(
+            f"--labels {root}: no {LABELS_FILE} there; give the dataset root that `arfm label "
+            f"--dataset DIR` labelled"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from arfm.policies.lerobot.plugin import PluginObjective, convert
 
@@ -63,10 +77,13 @@ def run(args: argparse.Namespace) -> int:
               "(labelled with `arfm label --dataset DATA_ROOT`)", file=sys.stderr)  # fmt: skip
         return 2
     try:
+        if opts.labels:
+            check_labels_root(opts.labels)
+        check_writable(Path(opts.dst).parent, "DST")
         solver = replace(SOLVER, lam=opts.lam, target_ess=opts.target_ess)
         section = PluginObjective(method=opts.method, labels=opts.labels, solver=solver)
         dst = convert(opts.src, opts.dst, section)
-    except (FileNotFoundError, FileExistsError, ValueError) as err:
+    except (OSError, ValueError) as err:
         print(f"arfm lerobot-plugin: error: {err}", file=sys.stderr)
         return 2
     print(

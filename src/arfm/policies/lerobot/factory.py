@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from arfm.io import read_json_object
 from arfm.policies.lerobot.adapter import ACTION, SIDE_FILE, STATE, TINY_VLM, LeRobotFlowPolicy
 from arfm.policies.lerobot.config import KINDS, LeRobotConfig
 from arfm.policies.lerobot.pi0 import TinySizes
@@ -80,7 +81,7 @@ def dataset_metadata(root: str | Path):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     root = Path(root)
-    info = json.loads((root / "meta" / "info.json").read_text())
+    info = read_json_object(root / "meta" / "info.json")
     return LeRobotDatasetMetadata(info.get("repo_id") or f"local/{root.name}", root=root)
 
 
@@ -235,7 +236,7 @@ def optimizer_preset(cfg: LeRobotConfig, steps: int) -> dict:
     the kind's defaults) as :class:`arfm.train.config.OptimConfig` fields. As in lerobot-train,
     a run shorter than the decay is fitted to it: warm-up and decay scaled by steps / decay."""
     if cfg.path:
-        values = json.loads((pretrained_folder(cfg.path) / "config.json").read_text())
+        values = read_json_object(pretrained_folder(cfg.path) / "config.json")
     else:
         values = vars(config_class(cfg.kind)())
     warmup, decay = values["scheduler_warmup_steps"], values["scheduler_decay_steps"]
@@ -261,7 +262,7 @@ def is_lerobot_folder(directory: str | Path) -> bool:
     if (directory / SIDE_FILE).is_file():
         return True
     try:
-        policy_type = json.loads((directory / "config.json").read_text()).get("type", "")
+        policy_type = read_json_object(directory / "config.json").get("type", "")
     except (OSError, ValueError, AttributeError):
         return False
     return policy_type.removeprefix("arfm_") in KINDS
@@ -277,7 +278,7 @@ def load(directory: str | Path, device: str | torch.device = "cpu") -> LeRobotFl
     directory = Path(directory)
     if not (directory / "config.json").is_file():
         raise FileNotFoundError(f"{directory} is not a LeRobot pretrained folder (no config.json)")
-    policy_type = json.loads((directory / "config.json").read_text()).get("type", "")
+    policy_type = read_json_object(directory / "config.json").get("type", "")
     kind = policy_type.removeprefix("arfm_")
     if kind not in KINDS:
         raise ValueError(f"{directory} holds a {policy_type!r} policy, not pi0, pi05 or smolvla")

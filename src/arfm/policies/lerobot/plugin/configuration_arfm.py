@@ -17,6 +17,7 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
 from arfm.core.settings import LEROBOT_SOLVER, AlphaSolverConfig
+from arfm.io import read_json_object
 from arfm.objectives.registry import get_method, method_names, plugin_method_error
 from arfm.objectives.settings import RWRConfig
 
@@ -102,9 +103,10 @@ def convert(src: str | Path, dst: str | Path, section: PluginObjective | None = 
     type (``pi0`` -> ``arfm_pi0``) with ``section`` as its ``arfm`` section (default: the
     defaults); other files are symlinked. ``dst`` must not exist."""
     src, dst = Path(src), Path(dst)
-    if not (src / "config.json").is_file():
-        raise FileNotFoundError(f"{src} is not a LeRobot pretrained folder (no config.json)")
-    config = json.loads((src / "config.json").read_text())
+    for name in ("config.json", "model.safetensors"):
+        if not (src / name).is_file():
+            raise FileNotFoundError(f"{src} is not a LeRobot pretrained folder (no {name})")
+    config = read_json_object(src / "config.json")
     kind = config.get("type")
     if kind not in ("pi0", "pi05", "smolvla"):
         raise ValueError(f"{src} holds a {kind!r} policy; the plugin wraps pi0, pi05 and smolvla")
