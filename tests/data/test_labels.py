@@ -81,6 +81,10 @@ def test_stale_labels_are_refused(metaworld_copy, libero_dataset):
     with pytest.raises(StaleLabelsError, match="other frame indices"):
         LabelTable.load(metaworld_copy)
 
+    (metaworld_copy / LABELS_FILE).write_bytes(b"not parquet")
+    with pytest.raises(StaleLabelsError, match="is damaged; run `arfm label --dataset"):
+        LabelTable.load(metaworld_copy)
+
 
 def test_fingerprint_survives_a_copy_not_a_change(metaworld_dataset, tmp_path):
     copy = shutil.copytree(metaworld_dataset, tmp_path / "copy")

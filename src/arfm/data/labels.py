@@ -130,7 +130,13 @@ def read_labels(root: str | Path) -> tuple[pa.Table, dict]:
     path = Path(root) / LABELS_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: run `arfm label --dataset {root}` first")
-    table = pq.read_table(path)
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as err:
+        raise StaleLabelsError(
+            f"{path} cannot be read ({err}): the file is damaged; run `arfm label --dataset "
+            f"{root}` again"
+        ) from None
     raw = (table.schema.metadata or {}).get(_METADATA_KEY)
     if raw is None:
         raise StaleLabelsError(f"{path} carries no arfm metadata; it was not written by arfm label")

@@ -267,7 +267,12 @@ def test_cli_prepares_a_folder_for_lerobot_train(tmp_path, capsys):
     bare = tmp_path / "bare"
     bare.mkdir()
     (bare / "config.json").write_text(json.dumps({"type": "pi05"}))
+    mini = tmp_path / "mini"  # an arfm pi0_mini checkpoint: config.json without a type
+    mini.mkdir()
+    (mini / "config.json").write_text(json.dumps({"policy": "pi0_mini"}))
+    (mini / "model.safetensors").write_bytes(b"weights")
     for argv, why in (
+        ([str(mini), str(tmp_path / "m"), "--method", "fm"], "holds no LeRobot policy"),
         ([str(src), str(tmp_path / "a"), "--labels", str(tmp_path)], "no arfm_labels.parquet"),
         ([str(bare), str(tmp_path / "b"), "--method", "fm"], "no model.safetensors"),
         ([str(src), str(bare / "config.json" / "c"), "--method", "fm"], "is a file, not a folder"),

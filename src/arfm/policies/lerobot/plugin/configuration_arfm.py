@@ -109,7 +109,15 @@ def convert(src: str | Path, dst: str | Path, section: PluginObjective | None = 
     config = read_json_object(src / "config.json")
     kind = config.get("type")
     if kind not in ("pi0", "pi05", "smolvla"):
-        raise ValueError(f"{src} holds a {kind!r} policy; the plugin wraps pi0, pi05 and smolvla")
+        held = (
+            "no LeRobot policy (its config.json has no type)"
+            if kind is None
+            else f"a {kind!r} policy"
+        )
+        raise ValueError(
+            f"{src} holds {held}; the plugin wraps LeRobot's pi0, pi05 and smolvla (an arfm "
+            "pi0_mini checkpoint trains with `arfm train` instead)"
+        )
     section = PluginObjective(method="fm") if section is None else section
     from arfm.policies.lerobot.processor_check import check_processors
 
