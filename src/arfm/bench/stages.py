@@ -199,11 +199,11 @@ def check_pipeline(cfg: PipelineConfig, root: Path) -> None:
         check_collection(cfg, root / "data")
     for method in cfg.methods:
         policy = train_config(cfg, root / "data", method, root / "runs" / method).policy
-        if cfg.n_action_steps is not None and cfg.n_action_steps > policy.horizon:
+        horizon = getattr(policy, "horizon", None)  # pi0_mini's; a LeRobot policy checks its own
+        if None not in (cfg.n_action_steps, horizon) and cfg.n_action_steps > horizon:
             raise ValueError(
                 f"--n_action_steps {cfg.n_action_steps} exceeds the horizon of preset "
-                f"{cfg.preset}'s policy ({policy.horizon} actions per chunk); give at most "
-                f"{policy.horizon}"
+                f"{cfg.preset}'s policy ({horizon} actions per chunk); give at most {horizon}"
             )
     runner_config(cfg)
 
