@@ -202,3 +202,17 @@ def test_config_path_replays_a_saved_run_with_the_options_given_on_top(tmp_path)
     (tmp_path / "bad.json").write_text(json.dumps(broken))
     with pytest.raises(ValueError, match=r"bad.json: unknown OptimConfig fields: learning_rate"):
         build_config(parser.parse_args(["--config_path", str(tmp_path / "bad.json")]))
+
+
+def test_a_union_option_says_what_it_takes_and_optim_betas_are_checked():
+    import argparse
+    from typing import Literal
+
+    from arfm.train.config import OptimConfig
+
+    parse, _ = cfg_io.leaf_parser(float | Literal["auto"])
+    assert parse("auto") == "auto" and parse("2.5") == 2.5
+    with pytest.raises(argparse.ArgumentTypeError, match="'abc' is not a number or auto"):
+        parse("abc")
+    with pytest.raises(ValueError, match=r"optim\.beta1 must be in \[0, 1\), got 1\.5"):
+        OptimConfig(beta1=1.5)

@@ -55,6 +55,15 @@ def _is_config(tp: Any) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
+def _kind(tp: Any) -> str:
+    """What a value of a leaf type is, in words (for a union's error)."""
+    if typing.get_origin(tp) is typing.Literal:
+        return " or ".join(str(a) for a in typing.get_args(tp))
+    return {int: "a whole number", float: "a number", str: "text", bool: "true or false"}.get(
+        tp, str(tp)
+    )
+
+
 def leaf_parser(tp: Any):
     """A function str -> value for a leaf field type, and a metavar."""
     origin = typing.get_origin(tp)
@@ -69,15 +78,15 @@ def leaf_parser(tp: Any):
         return parse_optional, metavar
     if origin in (typing.Union, types.UnionType):  # e.g. float | Literal["auto"]: first that parses
         members = [leaf_parser(a) for a in args]
+        kinds = " or ".join(_kind(a) for a in args)
 
         def parse_union(text: str):
-            errors = []
             for parse, _ in members:
                 try:
                     return parse(text)
-                except (ValueError, argparse.ArgumentTypeError) as err:
-                    errors.append(str(err))
-            raise argparse.ArgumentTypeError(f"{text!r} is none of: {'; '.join(errors)}")
+                except (ValueError, argparse.ArgumentTypeError):
+                    continue
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kinds}")
 
         return parse_union, "|".join(m for _, m in members)
     if origin is typing.Literal:

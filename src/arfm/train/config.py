@@ -110,6 +110,9 @@ class OptimConfig:
             raise ValueError("optim.warmup_steps must be >= 0 and optim.decay_steps >= 1")
         if self.ema_decay is not None and not 0 < self.ema_decay < 1:
             raise ValueError(f"optim.ema_decay must be in (0, 1), got {self.ema_decay}")
+        for name in ("beta1", "beta2"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ValueError(f"optim.{name} must be in [0, 1), got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
