@@ -366,6 +366,16 @@ def test_keeping_one_seed_or_arm_at_a_time_adds_it_to_the_kept_tables(tmp_path):
     goal = BenchConfig("sampling", "state-go4k", (0,), str(out), suite="goal")
     with pytest.raises(ValueError, match="suites object, not goal"):
         check_keep(goal, objects)
+    # and so does --dry_run, which lists the plan without running it
+    import argparse
+
+    from arfm.bench import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    argv = ["--protocol", "sampling", "--preset", "state-go4k", "--suite", "goal", "--seeds", "0"]
+    argv += ["--out", str(tmp_path / "plan"), "--keep", str(objects), "--dry_run", "true"]
+    assert cli.run(parser.parse_args(argv)) == 2
     # a results.json whose seeds are no integers is named, not a traceback
     data = json.loads((kept / "results.json").read_text())
     data["config"]["seeds"] = "0,1"

@@ -35,7 +35,7 @@ def test_eval_writes_one_run_per_noise_level(tmp_path, capsys):
         (["--suite", "tiny", "--reference", "expert", "--image_size", "3"], "image_size must be"),
         (["--suite", "tiny", "--checkpoint", "/nonexistent/run"], "no checkpoint at"),
         (["--suite", "tiny"], "give either --reference expert|random or --checkpoint CKPT"),
-        (["--suite", "tiny", "--reference", "expert", "--checkpoint", "x"], "give either"),
+        (["--suite", "tiny", "--reference", "expert", "--checkpoint", "x"], "CKPT (not both)"),
         (["--reference", "expert"], "--suite is needed with --reference"),
     ],
 )

@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         action = cfg_io.build(BenchAction, args)
         if action.dry_run:
             protocols.check_bench(cfg)
+            if action.keep:
+                protocols.check_keep(cfg, Path(action.keep))
             items = protocols.plan(cfg)
             for item in items:
                 state = (

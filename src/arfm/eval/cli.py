@@ -72,7 +72,8 @@ def build_policy(opts: EvalOptions, args: argparse.Namespace) -> tuple[Any, str,
     policy's training data.
     """
     if (opts.reference is None) == (opts.checkpoint is None):
-        raise ValueError("give either --reference expert|random or --checkpoint CKPT")
+        both = " (not both)" if opts.reference is not None else ""
+        raise ValueError(f"give either --reference expert|random or --checkpoint CKPT{both}")
     seed = getattr(args, "seed", RunnerConfig().seed)
     if opts.checkpoint is not None:
         from arfm.eval.loaders import load_checkpoint

@@ -434,13 +434,20 @@ def load_training_state(ckpt: Path) -> dict:
         return torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:
         if "numpy" not in str(err):
-            raise ValueError(f"{path} cannot be read safely: {err}") from err
+            raise ValueError(_unreadable(path, err)) from err
     # Written before the RNG state was stored as a tensor: allow numpy arrays, nothing else.
     with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
         try:
             return torch.load(path, weights_only=True, map_location="cpu")
         except Exception as err:
-            raise ValueError(f"{path} cannot be read safely: {err}") from err
+            raise ValueError(_unreadable(path, err)) from err
+
+
+def _unreadable(path: Path, err: Exception) -> str:
+    return (
+        f"{path} cannot be read safely ({err}): it is damaged, or holds other objects than "
+        "tensors and plain values; restore it from a copy, or train the run afresh"
+    )
 
 
 _NUMPY_ARRAY_GLOBALS = [
