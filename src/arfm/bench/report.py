@@ -7,6 +7,7 @@ spread between training seeds is reported beside it where there are several seed
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -18,7 +19,6 @@ from arfm.eval.metrics import (
     seed_bootstrap_difference,
     wilson_interval,
 )
-from arfm.io import read_json_object
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ def read_result(path: str | Path) -> dict:
     task -> per-episode ``successes``); a file that does not is named, with what to do."""
     path = Path(path)
     try:
-        result = read_json_object(path)
+        result = json.loads(path.read_text())
     except ValueError as err:
         raise ValueError(f"{path} is not valid JSON ({err}): {_REDO}") from None
     tasks = result.get("eval/tasks") if isinstance(result, dict) else None

@@ -95,8 +95,9 @@ def save_config(path: Path, config: TrainConfig) -> None:
 def load_config(path: Path) -> TrainConfig:
     """A saved run configuration; ValueError naming the file when it is not one (a field this
     version does not have, a bad value)."""
+    data = read_json_object(path)  # a damaged file is named as such
     try:
-        return cfg_io.from_dict(TrainConfig, read_json_object(Path(path)))
+        return cfg_io.from_dict(TrainConfig, data)
     except ValueError as err:
         raise ValueError(
             f"{path}: {err} (a configuration of another arfm version: see CHANGELOG.md for "
