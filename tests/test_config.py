@@ -212,7 +212,11 @@ def test_a_union_option_says_what_it_takes_and_optim_betas_are_checked():
 
     parse, _ = cfg_io.leaf_parser(float | Literal["auto"])
     assert parse("auto") == "auto" and parse("2.5") == 2.5
-    with pytest.raises(argparse.ArgumentTypeError, match="'abc' is not a number or auto"):
+    with pytest.raises(argparse.ArgumentTypeError, match=r"'abc' is not a number or auto$"):
         parse("abc")
+    optional, _ = cfg_io.leaf_parser(float | Literal["auto"] | None)
+    assert optional("none") is None
+    with pytest.raises(argparse.ArgumentTypeError, match="'abc' is not a number or auto or none"):
+        optional("abc")
     with pytest.raises(ValueError, match=r"optim\.beta1 must be in \[0, 1\), got 1\.5"):
         OptimConfig(beta1=1.5)

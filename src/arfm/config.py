@@ -73,7 +73,12 @@ def leaf_parser(tp: Any):
         parse, metavar = leaf_parser(rest[0] if len(rest) == 1 else typing.Union[rest])  # noqa: UP007
 
         def parse_optional(text: str):
-            return None if text.lower() in ("none", "null", "") else parse(text)
+            if text.lower() in ("none", "null", ""):
+                return None
+            try:
+                return parse(text)
+            except argparse.ArgumentTypeError as err:
+                raise argparse.ArgumentTypeError(f"{err} or none") from None
 
         return parse_optional, metavar
     if origin in (typing.Union, types.UnionType):  # e.g. float | Literal["auto"]: first that parses

@@ -114,16 +114,23 @@ class OutputNotWritable(ValueError):
     """A command's output folder cannot be written; raised before the work starts."""
 
 
-def check_writable(folder: str | Path, what: str) -> None:
-    """Raise :class:`OutputNotWritable` unless a file can be created in ``folder`` (made if
-    missing). ``what`` says what would be written there, for the message."""
+def refuse_file_in_path(folder: str | Path, what: str) -> None:
+    """Raise :class:`OutputNotWritable` where ``folder``, or the nearest of its parents that
+    exists, is a file: the folder could never be made there. Creates nothing."""
     folder = Path(folder)
-    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
-    if existing is not None and not existing.is_dir():
+    existing = next((p for p in (folder, *folder.parents) if os.path.lexists(p)), None)
+    if existing is not None and not os.path.isdir(existing):
         raise OutputNotWritable(
             f"cannot write {what} into {folder}: {existing} is a file, not a folder; choose "
             "another output"
         )
+
+
+def check_writable(folder: str | Path, what: str) -> None:
+    """Raise :class:`OutputNotWritable` unless a file can be created in ``folder`` (made if
+    missing). ``what`` says what would be written there, for the message."""
+    folder = Path(folder)
+    refuse_file_in_path(folder, what)
     probe = folder / f".arfm-write-check.{os.getpid()}"
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -305,7 +305,7 @@ def test_camera_and_joint_detection_rules():
     )
     assert words["camera_main"][0] == "observation.images.top_down"
     assert "starting 'top'" in words["camera_main"][1]
-    for name in ("cameraFront", "leftImage", "RGBTop"):  # a capital starts a word
+    for name in ("cameraFront", "leftImage", "RGBTop", "agentView"):  # a capital starts a word
         cams = _meta({f"observation.images.{n}": _camera() for n in ("laptop", name)})
         assert generic_keys(cams)["camera_main"][0] == f"observation.images.{name}"
     # A camera the user gave to one role is not picked for the other.

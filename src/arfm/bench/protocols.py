@@ -137,8 +137,9 @@ def kept_config(cfg: BenchConfig, dest: Path, arms: bool = False) -> BenchConfig
         return cfg if keep_arms else dataclasses.replace(cfg, arms=())
     from arfm.bench.config import BenchConfig
 
+    data = read_json_object(path)  # a damaged file is named as such
     try:
-        recorded = cfg_io.from_dict(BenchConfig, read_json_object(path)["config"])
+        recorded = cfg_io.from_dict(BenchConfig, data["config"])
         seeds = tuple(int(s) for s in recorded.seeds)
     except (ValueError, KeyError, TypeError) as err:
         raise ValueError(

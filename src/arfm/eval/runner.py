@@ -124,11 +124,6 @@ class Runner:
             chunks = as_action_chunks(policy.select_actions(batch_obs), n)
             counters["policy_calls"] += 1
             horizon = chunks.shape[1]
-            if cfg.n_action_steps is not None and cfg.n_action_steps > horizon:
-                raise ValueError(
-                    f"n_action_steps {cfg.n_action_steps}: the policy returns chunks of {horizon} "
-                    f"actions; give at most {horizon}"
-                )
             executed = min(n_action_steps or horizon, horizon)
             for j in range(executed):
                 active = [i for i in range(n) if final[i] is None]

@@ -241,12 +241,14 @@ def _word(key: str, words: Sequence[str]) -> str | None:
 
 
 def _word_start(key: str, words: Sequence[str]) -> str | None:
-    """The first of ``words`` that a word of the key's name starts with: the name split at
-    anything not a letter or digit and before a capital that starts a word (cam_high, topDown,
-    RGBFront -> cam/high, top/down, rgb/front)."""
+    """The first of ``words`` that a word of the key's name starts with, read on across the
+    words that follow it: the name split at anything not a letter or digit and before a capital
+    that starts a word (cam_high, topDown, RGBFront -> cam/high, top/down, rgb/front; agentView
+    starts agentview)."""
     name = key.rsplit(".", 1)[-1]
     parts = [p.lower() for p in re.findall(r"[A-Z]+(?![a-z])|[A-Z]?[a-z0-9]+", name)]
-    return next((w for w in words if any(part.startswith(w) for part in parts)), None)
+    tails = ["".join(parts[i:]) for i in range(len(parts))]  # agentView -> agentview, view
+    return next((w for w in words if any(tail.startswith(w) for tail in tails)), None)
 
 
 def is_flag(spec: Mapping) -> bool:

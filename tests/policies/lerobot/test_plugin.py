@@ -273,13 +273,16 @@ def test_cli_prepares_a_folder_for_lerobot_train(tmp_path, capsys):
     (mini / "model.safetensors").write_bytes(b"weights")
     for argv, why in (
         ([str(mini), str(tmp_path / "m"), "--method", "fm"], "holds no LeRobot policy"),
-        ([str(src), str(tmp_path / "a"), "--labels", str(tmp_path)], "no arfm_labels.parquet"),
-        ([str(bare), str(tmp_path / "b"), "--method", "fm"], "no model.safetensors"),
+        ([str(bare), str(tmp_path / "b" / "deeper" / "dst"), "--method", "fm"],
+         "no model.safetensors"),
         ([str(src), str(bare / "config.json" / "c"), "--method", "fm"], "is a file, not a folder"),
-    ):
+    ):  # fmt: skip
         assert main(["lerobot-plugin", *argv]) == 2
         assert why in capsys.readouterr().err
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert not (tmp_path / "m").exists() and not (tmp_path / "b").exists()  # nothing made
+    # labels not on this machine: lerobot-train may run elsewhere, so a warning, not a refusal
+    assert main(["lerobot-plugin", str(src), str(tmp_path / "a"), "--labels", str(tmp_path)]) == 0
+    assert "holds no arfm_labels.parquet on this machine" in capsys.readouterr().err
     args = ["--labels", str(data), "--lam", "auto", "--target_ess", "0.7"]
     assert main(["lerobot-plugin", str(src), str(tmp_path / "auto"), *args]) == 0
     config = json.loads((tmp_path / "auto" / "config.json").read_text())

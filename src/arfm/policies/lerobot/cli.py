@@ -15,7 +15,7 @@ from typing import Literal
 
 from arfm import config as cfg_io
 from arfm.core.settings import LEROBOT_SOLVER
-from arfm.io import check_writable
+from arfm.io import refuse_file_in_path
 from arfm.objectives.registry import get_method, method_names, plugin_method_error
 
 SOLVER = LEROBOT_SOLVER  # the defaults, written once there
@@ -49,15 +49,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def check_labels_root(root: str) -> None:
-    """Refuse a --labels that is no folder holding ``arfm_labels.parquet``, naming the fix (the
-    path is stored as given and read by lerobot-train, run from the same folder)."""
+def warn_labels_root(root: str) -> None:
+    """Warn where --labels holds no ``arfm_labels.parquet`` here. The path is stored as given
+    and read by lerobot-train, which may run on another machine (or be given
+    --policy.arfm.labels), so it is not refused."""
     from arfm.data.labels import LABELS_FILE
 
     if not (Path(root) / LABELS_FILE).is_file():
-        raise FileNotFoundError(
-            f"--labels {root}: no {LABELS_FILE} there; give the dataset root that `arfm label "
-            f"--dataset DIR` labelled"
+        print(
+            f"arfm lerobot-plugin: warning: --labels {root} holds no {LABELS_FILE} on this "
+            "machine; lerobot-train reads it from there (relative to where it runs), so label "
+            f"that dataset first (`arfm label --dataset DIR`) or pass --policy.arfm.labels",
+            file=sys.stderr,
         )
 
 
@@ -78,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         if opts.labels:
-            check_labels_root(opts.labels)
-        check_writable(Path(opts.dst).parent, "DST")
+            warn_labels_root(opts.labels)
+        refuse_file_in_path(Path(opts.dst).parent, "DST")
         solver = replace(SOLVER, lam=opts.lam, target_ess=opts.target_ess)
         section = PluginObjective(method=opts.method, labels=opts.labels, solver=solver)
         dst = convert(opts.src, opts.dst, section)

@@ -103,9 +103,10 @@ def convert(src: str | Path, dst: str | Path, section: PluginObjective | None = 
     type (``pi0`` -> ``arfm_pi0``) with ``section`` as its ``arfm`` section (default: the
     defaults); other files are symlinked. ``dst`` must not exist."""
     src, dst = Path(src), Path(dst)
-    for name in ("config.json", "model.safetensors"):
-        if not (src / name).is_file():
-            raise FileNotFoundError(f"{src} is not a LeRobot pretrained folder (no {name})")
+    if not (src / "config.json").is_file():
+        raise FileNotFoundError(f"{src} is not a LeRobot pretrained folder (no config.json)")
+    if not any(src.glob("*.safetensors")):
+        raise FileNotFoundError(f"{src} holds no weights (no model.safetensors)")
     config = read_json_object(src / "config.json")
     kind = config.get("type")
     if kind not in ("pi0", "pi05", "smolvla"):
