@@ -24,6 +24,16 @@ T = TypeVar("T")
 
 
 @functools.cache
+def check_unique(values, option: str) -> None:
+    """Raise ValueError naming the first value ``values`` holds twice (a comma-separated option
+    whose repeats would train or evaluate the same unit twice)."""
+    seen = set()
+    for value in values:
+        if value in seen:
+            raise ValueError(f"{option}: {value} is given twice; give each once")
+        seen.add(value)
+
+
 def field_docs(cls: type) -> dict[str, str]:
     """The attribute docstrings of a dataclass (and of its dataclass bases)."""
     docs: dict[str, str] = {}

@@ -11,7 +11,8 @@ from typing import Literal
 from arfm.bench.presets import BENCH_PRESETS, BenchPreset
 from arfm.bench.protocol import Entry, Protocol
 from arfm.bench.registry import PROTOCOLS
-from arfm.objectives.registry import check_methods, check_unique
+from arfm.config import check_unique
+from arfm.objectives.registry import check_methods
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class BenchConfig:
         if not self.methods:
             object.__setattr__(self, "methods", self.definition.default_methods())
         check_methods(self.methods)
+        check_unique(self.methods, "--methods")
         self.definition.check_options(self)
 
     @property

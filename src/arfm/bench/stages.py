@@ -28,7 +28,7 @@ from arfm.bench.presets import (
     DEMO_TASKS,
 )
 from arfm.bench.report import read_result
-from arfm.config import differences
+from arfm.config import check_unique, differences
 from arfm.core.settings import AlphaSolverConfig
 from arfm.io import atomic_write_json, read_json_object
 from arfm.objectives.registry import check_methods
@@ -82,6 +82,7 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         check_methods(self.methods, "methods")
+        check_unique(self.methods, "methods")
         if any(not 0 <= s <= 1 for s in self.noise) or not self.noise:
             raise ValueError(f"noise must be sigmas in [0, 1], got {self.noise}")
         for name in ("episodes_per_task", "steps", "eval_episodes_per_task", "workers"):

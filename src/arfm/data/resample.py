@@ -54,8 +54,6 @@ from arfm.data.reindex import Placed
 from arfm.io import read_json_object
 
 RESAMPLE_FILE = "meta/arfm_resample.json"
-MAX_AUTO_SCALE = MAX_SCALE
-"""scale auto: the largest scale tried (a tolerance it does not meet is refused)."""
 ROWS_PER_DATA_FILE = 1_000_000
 """Frames per written data file at most (LeRobot's own writer splits by size; so does this,
 by whichever limit comes first)."""
@@ -104,7 +102,7 @@ def total_variation(copies: np.ndarray, rates: np.ndarray, lengths: np.ndarray) 
 
 
 def choose_scale(
-    rates: np.ndarray, lengths: np.ndarray, tolerance: float, largest: int = MAX_AUTO_SCALE
+    rates: np.ndarray, lengths: np.ndarray, tolerance: float, largest: int = MAX_SCALE
 ) -> tuple[int, bool]:
     """The smallest whole scale in 1..``largest`` whose copies are within ``tolerance`` of the
     sampler, and whether it met the tolerance (else ``largest`` is returned)."""
@@ -155,7 +153,7 @@ def resample_dataset(
     Raises ValueError (before anything is written) for an ``out`` that exists, a source without
     valid labels (FileNotFoundError / StaleLabelsError, both naming `arfm label`), a scale so
     small that no episode gets a copy and, with scale auto, a tolerance no scale up to
-    MAX_AUTO_SCALE meets; OutputBusyError while another process writes ``out``.
+    MAX_SCALE meets; OutputBusyError while another process writes ``out``.
     """
     from arfm.io import check_writable
     from arfm.locks import OutputLock

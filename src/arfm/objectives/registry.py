@@ -197,23 +197,12 @@ def plugin_method_error(option: str, name: str) -> str:
 
 
 def check_methods(names, option: str = "--methods") -> None:
-    """Raise ValueError unless ``names`` is a non-empty list of registered methods, each once."""
+    """Raise ValueError unless ``names`` is a non-empty list of registered methods."""
     unknown = [m for m in names if m not in METHODS]
     if unknown or not names:
         raise ValueError(
             f"{option}: {', '.join(unknown) or 'none given'}; the methods are {', '.join(METHODS)}"
         )
-    check_unique(names, option)
-
-
-def check_unique(values, option: str) -> None:
-    """Raise ValueError naming the first value ``values`` holds twice (a comma-separated option
-    whose repeats would train or evaluate the same unit twice)."""
-    seen = set()
-    for value in values:
-        if value in seen:
-            raise ValueError(f"{option}: {value} is given twice; give each once")
-        seen.add(value)
 
 
 def get_method(name: str) -> MethodSpec:
